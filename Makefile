@@ -1,0 +1,46 @@
+# The two commands of the README: `make demo` and `make test`. Everything is installed from
+# this repository's own files: a venv from pyproject.toml, Debian packages by tools/setup-system.sh.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed-stamp
+SYSSTAMP := $(VENV)/.system-stamp
+
+.PHONY: setup demo test test-host test-socketcan lint bench report clean
+
+setup: $(STAMP) $(SYSSTAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $@
+
+$(SYSSTAMP): tools/setup-system.sh | $(STAMP)
+	bash tools/setup-system.sh
+	@touch $@
+
+demo: setup
+	$(BIN)/rig launch --road bump --case II --controller qlf --duration 5 --mode lockstep --out runs/demo
+
+test: setup test-host test-socketcan
+
+test-host: setup
+	$(BIN)/python -m pytest -q
+
+test-socketcan: setup
+	bash tools/uml/run-socketcan-tests.sh
+
+lint: setup
+	$(BIN)/ruff check rig ecu tests tools
+	$(BIN)/ruff format --check rig ecu tests tools
+	$(BIN)/mypy
+
+bench: setup
+	for b in tools/bench*.py; do $(BIN)/python $$b || exit 1; done
+
+report: setup
+	$(BIN)/rig report --paper --out docs/report
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache
