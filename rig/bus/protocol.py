@@ -1,0 +1,243 @@
+"""rigbus wire protocol and addresses, shared by the server and the python-can interface.
+
+Every packet is a fixed 16-byte header followed by ``payload_len`` bytes, so a SOCK_SEQPACKET
+packet and a TCP stream record have the same layout (the stream reader needs no other framing)::
+
+    u8 type | u8 flags | u8 dlc | u8 payload_len | u32 arbitration_id | f64 timestamp
+
+For a data frame ``payload_len == dlc`` (bytes, python-can's ``Message.dlc``); a remote frame
+carries no payload and its requested length in ``dlc``. The timestamp a client sends is ignored:
+the server stamps every frame once (``time.time()``, never decreasing) and every receiver,
+including the sender's own echo, sees that same stamp, like vcan's kernel timestamp.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from rig.errors import RigError
+
+#: Bumped on any incompatible change of the wire format; the hello carries it.
+PROTOCOL_VERSION = 1
+MAGIC = b"RIGB"
+DEFAULT_CHANNEL = "rigbus0"
+SOCKET_SUFFIX = ".sock"
+
+HEADER = struct.Struct("<BBBBId")
+HEADER_SIZE = HEADER.size  # 16
+TIMESTAMP_OFFSET = 8
+MAX_PAYLOAD = 255
+MAX_PACKET = HEADER_SIZE + MAX_PAYLOAD
+
+# packet types
+T_HELLO = 1  # client -> server: HELLO_BODY; server -> client: WELCOME_BODY
+T_FRAME = 2
+T_FILTERS = 3  # client -> server: n * FILTER_ITEM (n == 0: deliver everything)
+
+# frame flags
+F_EXTENDED = 0x01
+F_REMOTE = 0x02
+F_ERROR = 0x04
+F_FD = 0x08
+F_BRS = 0x10
+F_ESI = 0x20
+F_ECHO = 0x40  # server -> client: this is the receiver's own frame (is_rx=False)
+_CLIENT_FLAGS = F_EXTENDED | F_REMOTE | F_ERROR | F_FD | F_BRS | F_ESI
+
+# hello options
+OPT_RECEIVE_OWN = 0x01
+OPT_FD = 0x02
+
+HELLO_BODY = struct.Struct("<4sHH")  # magic, version, options
+WELCOME_BODY = struct.Struct("<4sHHI")  # magic, version, status, client id
+WELCOME_OK = 0
+WELCOME_VERSION_MISMATCH = 1
+
+FILTER_ITEM = struct.Struct("<IIB")  # can_id, can_mask, extended (0 any, 1 standard, 2 extended)
+MAX_SERVER_FILTERS = MAX_PAYLOAD // FILTER_ITEM.size
+
+FD_LENGTHS = frozenset([*range(9), 12, 16, 20, 24, 32, 48, 64])
+MAX_STANDARD_ID = 0x7FF
+MAX_EXTENDED_ID = 0x1FFFFFFF
+
+#: (can_id, can_mask, extended) with extended 0 = either, 1 = standard only, 2 = extended only
+ServerFilter = tuple[int, int, int]
+
+
+def frame_error(flags: int, dlc: int, arbitration_id: int, payload_len: int) -> str | None:
+    """Why a frame header is not a valid CAN/CAN FD frame (as vcan would refuse it), or None."""
+    if flags & ~_CLIENT_FLAGS:
+        return f"unknown flag bits 0x{flags & ~_CLIENT_FLAGS:02x}"
+    limit = MAX_EXTENDED_ID if flags & (F_EXTENDED | F_ERROR) else MAX_STANDARD_ID
+    if arbitration_id > limit:
+        return f"arbitration id 0x{arbitration_id:x} above 0x{limit:x}"
+    if flags & F_FD:
+        if flags & (F_REMOTE | F_ERROR):
+            return "CAN FD has no remote or error frames"
+        if dlc not in FD_LENGTHS:
+            return f"CAN FD length {dlc} is not one of {sorted(FD_LENGTHS)}"
+    else:
+        if flags & (F_BRS | F_ESI):
+            return "BRS/ESI set on a classic frame"
+        if dlc > 8:
+            return f"classic CAN length {dlc} above 8"
+    expected = 0 if flags & F_REMOTE else dlc
+    if payload_len != expected:
+        return f"payload of {payload_len} bytes for length {dlc}"
+    return None
+
+
+def message_flags(msg: can.Message) -> int:
+    """The wire flags of a python-can message."""
+    return (
+        (F_EXTENDED if msg.is_extended_id else 0)
+        | (F_REMOTE if msg.is_remote_frame else 0)
+        | (F_ERROR if msg.is_error_frame else 0)
+        | (F_FD if msg.is_fd else 0)
+        | (F_BRS if msg.bitrate_switch else 0)
+        | (F_ESI if msg.error_state_indicator else 0)
+    )
+
+
+def encode_message(msg: can.Message) -> bytes:
+    """One T_FRAME packet for ``msg``; ValueError (saying why) when it is no valid frame."""
+    flags = message_flags(msg)
+    data = b"" if msg.is_remote_frame else bytes(msg.data)
+    dlc = msg.dlc if msg.is_remote_frame else len(data)
+    if not msg.is_remote_frame and msg.dlc != len(data):
+        raise ValueError(f"dlc {msg.dlc} does not match {len(data)} data bytes")
+    reason = frame_error(flags, dlc, msg.arbitration_id, len(data))
+    if reason is not None:
+        raise ValueError(reason)
+    return HEADER.pack(T_FRAME, flags, dlc, len(data), msg.arbitration_id, 0.0) + data
+
+
+def decode_message(packet: bytes | bytearray | memoryview, channel: object = None) -> can.Message:
+    """The python-can message of a (server-checked) T_FRAME packet."""
+    _type, flags, dlc, payload_len, arbitration_id, timestamp = HEADER.unpack_from(packet)
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=arbitration_id,
+        is_extended_id=bool(flags & F_EXTENDED),
+        is_remote_frame=bool(flags & F_REMOTE),
+        is_error_frame=bool(flags & F_ERROR),
+        channel=channel,  # type: ignore[arg-type]
+        dlc=dlc,
+        data=bytes(packet[HEADER_SIZE : HEADER_SIZE + payload_len]),
+        is_fd=bool(flags & F_FD),
+        is_rx=not flags & F_ECHO,
+        bitrate_switch=bool(flags & F_BRS),
+        error_state_indicator=bool(flags & F_ESI),
+    )
+
+
+def encode_packet(ptype: int, payload: bytes = b"") -> bytes:
+    """A non-frame packet (hello, welcome, filters)."""
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"payload of {len(payload)} bytes above {MAX_PAYLOAD}")
+    return HEADER.pack(ptype, 0, 0, len(payload), 0, 0.0) + payload
+
+
+def encode_hello(*, receive_own: bool, fd: bool, version: int = PROTOCOL_VERSION) -> bytes:
+    options = (OPT_RECEIVE_OWN if receive_own else 0) | (OPT_FD if fd else 0)
+    return encode_packet(T_HELLO, HELLO_BODY.pack(MAGIC, version, options))
+
+
+def encode_welcome(status: int, client_id: int) -> bytes:
+    return encode_packet(T_HELLO, WELCOME_BODY.pack(MAGIC, PROTOCOL_VERSION, status, client_id))
+
+
+def to_server_filters(filters: can.typechecking.CanFilters | None) -> list[ServerFilter] | None:
+    """python-can filters in the server's form; None = deliver everything (also when too many)."""
+    if not filters or len(filters) > MAX_SERVER_FILTERS:
+        return None
+    out: list[ServerFilter] = []
+    for f in filters:
+        ext = f.get("extended")
+        code = 0 if ext is None else (2 if ext else 1)
+        out.append((f["can_id"] & 0xFFFFFFFF, f["can_mask"] & 0xFFFFFFFF, code))
+    return out
+
+
+def encode_filters(filters: Sequence[ServerFilter] | None) -> bytes:
+    return encode_packet(T_FILTERS, b"".join(FILTER_ITEM.pack(*f) for f in filters or ()))
+
+
+def decode_filters(payload: bytes | memoryview) -> list[ServerFilter] | None:
+    """Filters of a T_FILTERS payload; ValueError when malformed."""
+    if len(payload) % FILTER_ITEM.size:
+        raise ValueError(f"filter payload of {len(payload)} bytes")
+    items = [tuple(f) for f in FILTER_ITEM.iter_unpack(payload)]
+    if any(f[2] > 2 for f in items):
+        raise ValueError("filter extended code above 2")
+    return [(int(a), int(b), int(c)) for a, b, c in items] or None
+
+
+def filters_match(filters: Iterable[ServerFilter], arbitration_id: int, extended: bool) -> bool:
+    """python-can's BusABC._matches_filters, on the server's filter form."""
+    for can_id, can_mask, code in filters:
+        if code and (code == 2) != extended:
+            continue
+        if (can_id ^ arbitration_id) & can_mask == 0:
+            return True
+    return False
+
+
+# --- addresses -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Address:
+    """Where a rigbus server listens: a Unix socket ``path`` or a loopback TCP ``host:port``."""
+
+    path: Path | None = None
+    host: str = "127.0.0.1"
+    port: int | None = None
+
+    def __str__(self) -> str:
+        return str(self.path) if self.path is not None else f"tcp:{self.host}:{self.port}"
+
+
+def runtime_dir(create: bool = True) -> Path:
+    """The per-user directory of rigbus sockets: ``$XDG_RUNTIME_DIR/canrig`` else
+    ``/tmp/canrig-<uid>``, mode 0700 so other users can neither connect nor plant a socket."""
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    base = Path(xdg) / "canrig" if xdg else Path(f"/tmp/canrig-{os.getuid()}")
+    if not create:
+        return base
+    try:
+        base.mkdir(mode=0o700, parents=bool(xdg), exist_ok=True)
+        st = base.lstat()
+    except OSError as exc:
+        raise RigError(f"cannot create the rigbus runtime directory {base}: {exc}") from exc
+    if not base.is_dir() or base.is_symlink() or st.st_uid != os.getuid():
+        raise RigError(f"{base} is not a directory owned by you; remove it or set XDG_RUNTIME_DIR")
+    if st.st_mode & 0o077:
+        os.chmod(base, 0o700)
+    return base
+
+
+def resolve_channel(channel: object = None, *, create_dir: bool = True) -> Address:
+    """A channel as given by users: None/"" (``rigbus0``), a name resolved in the runtime
+    directory (``rigbus0`` -> ``rigbus0.sock``), a socket path (anything with a ``/``, e.g.
+    ``./bus.sock``), or ``tcp:PORT`` / ``tcp:HOST:PORT``."""
+    text = DEFAULT_CHANNEL if channel is None or channel == "" else str(channel)
+    if text.startswith("tcp:"):
+        host, _, port = text[4:].rpartition(":")
+        try:
+            port_number = int(port)
+        except ValueError:
+            raise RigError(
+                f"bad rigbus channel {text!r}: expected tcp:PORT or tcp:HOST:PORT"
+            ) from None
+        return Address(host=host or "127.0.0.1", port=port_number)
+    if "/" in text:
+        return Address(path=Path(text).expanduser())
+    name = text if text.endswith(SOCKET_SUFFIX) else text + SOCKET_SUFFIX
+    return Address(path=runtime_dir(create=create_dir) / name)

@@ -1,0 +1,482 @@
+"""The user-space CAN bus server (``rig bus``): vcan semantics over a Unix SOCK_SEQPACKET socket.
+
+One thread, one ``selectors`` loop, so every frame reaches every other client in the order the
+server received it. Sends are non-blocking; a client that does not read fills its bounded queue
+and loses frames (counted), like a full socket receive buffer on vcan, and never stalls the
+others. A client that breaks the protocol is disconnected and counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import logging
+import os
+import selectors
+import socket
+import stat
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rig.bus import protocol as p
+from rig.errors import RigError
+
+LOG = logging.getLogger(__name__)
+
+#: Packets queued per client above what its socket buffer holds (vcan: the socket rcvbuf).
+DEFAULT_QUEUE_LIMIT = 1000
+#: Packets read from one client per wake-up, so one busy sender cannot starve the loop.
+_READ_BATCH = 64
+_SUN_PATH_MAX = 107
+
+
+@dataclass
+class ServerStats:
+    """Counters logged on exit (and readable by tests while running)."""
+
+    clients_total: int = 0
+    clients_max: int = 0
+    frames_in: int = 0
+    frames_out: int = 0
+    drops: int = 0
+    bad_clients: int = 0
+
+    def __str__(self) -> str:
+        return (
+            f"clients {self.clients_total} (max {self.clients_max} at once),"
+            f" frames {self.frames_in} in, {self.frames_out} delivered,"
+            f" {self.drops} dropped (slow readers),"
+            f" {self.bad_clients} clients disconnected for bad packets"
+        )
+
+
+@dataclass(eq=False)
+class _Client:
+    sock: socket.socket
+    name: str
+    stream: bool
+    ready: bool = False
+    receive_own: bool = False
+    fd: bool = False
+    filters: list[p.ServerFilter] | None = None
+    queue: deque[bytes] = field(default_factory=deque)
+    inbuf: bytearray = field(default_factory=bytearray)
+    writing: bool = False
+    drops: int = 0
+    frames_in: int = 0
+
+
+class _BadPacket(Exception):
+    """A client broke the protocol; it is disconnected."""
+
+
+def server_running(path: Path, timeout: float = 0.5) -> bool:
+    """Whether a server accepts connections at the Unix socket ``path``."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as s:
+        s.settimeout(timeout)
+        try:
+            s.connect(str(path))
+        except OSError:
+            return False
+        return True
+
+
+def server_pid(path: Path) -> int | None:
+    """The pid written in the lock file of the server at ``path`` (None when unknown)."""
+    try:
+        return int(Path(str(path) + ".lock").read_text().strip() or "x")
+    except (OSError, ValueError):
+        return None
+
+
+class BusServer:
+    """A rigbus server; ``start()`` binds (RigError when it cannot), ``serve_forever()`` runs
+    until ``stop()`` (thread- and signal-safe) or ``idle_exit`` seconds without clients."""
+
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        tcp_port: int | None = None,
+        queue_limit: int = DEFAULT_QUEUE_LIMIT,
+        idle_exit: float | None = None,
+        verbose: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.tcp_port = tcp_port
+        self.queue_limit = queue_limit
+        self.idle_exit = idle_exit
+        self.verbose = verbose
+        self.stats = ServerStats()
+        self.tcp_address: tuple[str, int] | None = None
+        self._sel = selectors.DefaultSelector()
+        self._clients: list[_Client] = []  # ready clients, in connection order
+        self._all: set[_Client] = set()
+        self._dead: list[_Client] = []
+        self._listeners: list[socket.socket] = []
+        self._lock_fd: int | None = None
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._stopping = False
+        self._last_ts = 0.0
+        self._next_id = 1
+        self._buf = bytearray(p.MAX_PACKET + 1)
+
+    # --- setup ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Take the path's lock, replace a stale socket, bind and listen."""
+        path = self.path
+        if len(os.fsencode(path)) > _SUN_PATH_MAX:
+            raise RigError(
+                f"socket path {path} is longer than {_SUN_PATH_MAX} bytes; use a shorter one"
+            )
+        if not path.parent.is_dir():
+            raise RigError(f"directory {path.parent} of socket {path} does not exist; create it")
+        lock_path = str(path) + ".lock"
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            pid = server_pid(path)
+            who = f" (pid {pid})" if pid else ""
+            raise RigError(
+                f"a rig bus server already runs at {path}{who}; use it, stop it, or pick another"
+                " path with --channel"
+            ) from None
+        self._lock_fd = fd
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        try:
+            self._bind_unix(path)
+            if self.tcp_port is not None:
+                self._bind_tcp(self.tcp_port)
+        except BaseException:
+            self.close()
+            raise
+        self._sel.register(self._wake_r, selectors.EVENT_READ, None)
+
+    def _bind_unix(self, path: Path) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            st = path.lstat()
+            if not stat.S_ISSOCK(st.st_mode):
+                raise RigError(f"{path} exists and is not a socket; remove it or pick another path")
+            if server_running(path):  # lock free but someone answers: a foreign server
+                raise RigError(f"a server not started by `rig bus` answers at {path}; stop it")
+            LOG.info("replacing stale socket %s (its server is gone)", path)
+            path.unlink()
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        old_umask = os.umask(0o177)
+        try:
+            sock.bind(str(path))
+        except OSError as exc:
+            sock.close()
+            raise RigError(f"cannot bind {path}: {exc.strerror}") from exc
+        finally:
+            os.umask(old_umask)
+        os.chmod(path, 0o600)
+        sock.listen(64)
+        sock.setblocking(False)
+        self._listeners.append(sock)
+        self._sel.register(sock, selectors.EVENT_READ, sock)
+
+    def _bind_tcp(self, port: int) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("127.0.0.1", port))  # loopback only, never another interface
+        except OSError as exc:
+            sock.close()
+            raise RigError(f"cannot listen on 127.0.0.1:{port}: {exc.strerror}") from exc
+        sock.listen(64)
+        sock.setblocking(False)
+        self.tcp_address = sock.getsockname()
+        self._listeners.append(sock)
+        self._sel.register(sock, selectors.EVENT_READ, sock)
+
+    # --- loop ----------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """Ask the loop to end (safe from other threads and signal handlers)."""
+        self._stopping = True
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"x")
+
+    def serve_forever(self) -> ServerStats:
+        idle_since: float | None = time.monotonic()
+        try:
+            while not self._stopping:
+                timeout = None
+                if self.idle_exit is not None and idle_since is not None:
+                    timeout = idle_since + self.idle_exit - time.monotonic()
+                    if timeout <= 0:
+                        LOG.info("no clients for %.1f s, exiting", self.idle_exit)
+                        break
+                for key, events in self._sel.select(timeout):
+                    data = key.data
+                    if isinstance(data, _Client):
+                        if events & selectors.EVENT_WRITE:
+                            self._flush(data)
+                        if events & selectors.EVENT_READ and data in self._all:
+                            self._on_readable(data)
+                    elif data is None:
+                        with contextlib.suppress(OSError):
+                            self._wake_r.recv(4096)
+                    else:
+                        self._accept(data)
+                    if self._dead:
+                        self._reap()
+                if self._all:
+                    idle_since = None
+                elif idle_since is None:
+                    idle_since = time.monotonic()
+        finally:
+            self.close()
+            LOG.info("%s closed: %s", self.path, self.stats)
+        return self.stats
+
+    def close(self) -> None:
+        """Disconnect everyone, remove the socket file, release the lock (idempotent)."""
+        for client in list(self._all):
+            self._drop(client)
+        for sock in self._listeners:
+            with contextlib.suppress(KeyError, ValueError):
+                self._sel.unregister(sock)
+            if sock.family == socket.AF_UNIX:
+                with contextlib.suppress(OSError):
+                    self.path.unlink()
+            sock.close()
+        self._listeners.clear()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # unlocks; the file stays (unlinking it would race a new lock)
+            self._lock_fd = None
+
+    # --- clients -------------------------------------------------------------------------
+
+    def _accept(self, listener: socket.socket) -> None:
+        for _ in range(_READ_BATCH):
+            try:
+                sock, addr = listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # EMFILE and friends: keep serving the others
+                LOG.warning("accept failed: %s", exc)
+                return
+            sock.setblocking(False)
+            stream = sock.type == socket.SOCK_STREAM
+            if stream:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            name = f"#{self._next_id}" + (f" tcp {addr[0]}:{addr[1]}" if stream else "")
+            self._next_id += 1
+            client = _Client(sock=sock, name=name, stream=stream)
+            self._all.add(client)
+            self._sel.register(sock, selectors.EVENT_READ, client)
+
+    def _on_readable(self, client: _Client) -> None:
+        try:
+            if client.stream:
+                self._read_stream(client)
+            else:
+                self._read_packets(client)
+        except _BadPacket as exc:
+            self.stats.bad_clients += 1
+            LOG.warning("client %s sent a bad packet (%s); disconnecting it", client.name, exc)
+            self._dead.append(client)
+        except (ConnectionError, EOFError):
+            self._dead.append(client)
+        except OSError as exc:
+            LOG.warning("client %s: %s; disconnecting it", client.name, exc)
+            self._dead.append(client)
+
+    def _read_packets(self, client: _Client) -> None:
+        buf = self._buf
+        for _ in range(_READ_BATCH):
+            try:
+                n = client.sock.recv_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            if n == 0:
+                raise EOFError
+            self._handle(client, memoryview(buf)[:n])
+            if client in self._dead:
+                return
+
+    def _read_stream(self, client: _Client) -> None:
+        try:
+            data = client.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        if not data:
+            raise EOFError
+        inbuf = client.inbuf
+        inbuf += data
+        start = 0
+        while len(inbuf) - start >= p.HEADER_SIZE:
+            end = start + p.HEADER_SIZE + inbuf[start + 3]
+            if len(inbuf) < end:
+                break
+            self._handle(client, memoryview(inbuf)[start:end])
+            start = end
+        del inbuf[:start]
+
+    def _handle(self, client: _Client, packet: memoryview) -> None:
+        n = len(packet)
+        if n < p.HEADER_SIZE:
+            raise _BadPacket(f"{n}-byte packet shorter than the {p.HEADER_SIZE}-byte header")
+        ptype, flags, dlc, payload_len, arbitration_id, _ts = p.HEADER.unpack_from(packet)
+        if n != p.HEADER_SIZE + payload_len:
+            raise _BadPacket(f"{n}-byte packet, header says {p.HEADER_SIZE + payload_len}")
+        payload = packet[p.HEADER_SIZE :]
+        if not client.ready:
+            if ptype != p.T_HELLO:
+                raise _BadPacket(f"packet type {ptype} before the hello")
+            self._hello(client, payload)
+        elif ptype == p.T_FRAME:
+            reason = p.frame_error(flags, dlc, arbitration_id, payload_len)
+            if reason is None and flags & p.F_FD and not client.fd:
+                reason = "CAN FD frame from a client that did not ask for FD"
+            if reason is not None:
+                raise _BadPacket(reason)
+            client.frames_in += 1
+            self._fanout(client, packet, flags, arbitration_id)
+        elif ptype == p.T_FILTERS:
+            try:
+                client.filters = p.decode_filters(payload)
+            except ValueError as exc:
+                raise _BadPacket(str(exc)) from None
+        else:
+            raise _BadPacket(f"unknown packet type {ptype}")
+
+    def _hello(self, client: _Client, payload: memoryview) -> None:
+        if len(payload) != p.HELLO_BODY.size:
+            raise _BadPacket(f"hello of {len(payload)} bytes")
+        magic, version, options = p.HELLO_BODY.unpack(payload)
+        if magic != p.MAGIC:
+            raise _BadPacket(f"bad magic {bytes(magic)!r}")
+        cid = self._next_id - 1
+        if version != p.PROTOCOL_VERSION:
+            LOG.warning(
+                "client %s speaks protocol %d, this server %d; disconnecting it",
+                client.name,
+                version,
+                p.PROTOCOL_VERSION,
+            )
+            with contextlib.suppress(OSError):
+                client.sock.send(p.encode_welcome(p.WELCOME_VERSION_MISMATCH, cid))
+            self._dead.append(client)
+            return
+        client.receive_own = bool(options & p.OPT_RECEIVE_OWN)
+        client.fd = bool(options & p.OPT_FD)
+        client.ready = True
+        self._send_now(client, p.encode_welcome(p.WELCOME_OK, cid))
+        self._clients.append(client)
+        self.stats.clients_total += 1
+        self.stats.clients_max = max(self.stats.clients_max, len(self._clients))
+        LOG.log(
+            logging.INFO if self.verbose else logging.DEBUG,
+            "client %s connected (fd=%s, receive_own_messages=%s), %d on the bus",
+            client.name,
+            client.fd,
+            client.receive_own,
+            len(self._clients),
+        )
+
+    def _fanout(self, sender: _Client, packet: memoryview, flags: int, arbitration_id: int) -> None:
+        ts = time.time()
+        if ts < self._last_ts:  # the wall clock stepped back: keep receive stamps monotonic
+            ts = self._last_ts
+        self._last_ts = ts
+        out = bytearray(packet)
+        struct.pack_into("<d", out, p.TIMESTAMP_OFFSET, ts)
+        data = bytes(out)
+        self.stats.frames_in += 1
+        fd = bool(flags & p.F_FD)
+        extended = bool(flags & p.F_EXTENDED)
+        for client in self._clients:
+            if client is sender:
+                if not client.receive_own:
+                    continue
+                out[1] |= p.F_ECHO
+                self._deliver(client, bytes(out))
+                continue
+            if fd and not client.fd:
+                continue  # like a CAN_RAW socket without CAN_RAW_FD_FRAMES
+            if client.filters is not None and not p.filters_match(
+                client.filters, arbitration_id, extended
+            ):
+                continue
+            self._deliver(client, data)
+
+    def _deliver(self, client: _Client, data: bytes) -> None:
+        if client.queue:
+            if len(client.queue) >= self.queue_limit:
+                client.drops += 1
+                self.stats.drops += 1
+                return
+            client.queue.append(data)
+            self.stats.frames_out += 1
+            return
+        self._send_now(client, data)
+        self.stats.frames_out += 1
+
+    def _send_now(self, client: _Client, data: bytes) -> None:
+        try:
+            sent = client.sock.send(data)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:
+            if client not in self._dead:
+                self._dead.append(client)
+            return
+        if sent < len(data):  # SEQPACKET: 0 (full); TCP: maybe partial
+            client.queue.append(data[sent:])
+            if not client.writing:
+                client.writing = True
+                self._sel.modify(client.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, client)
+
+    def _flush(self, client: _Client) -> None:
+        queue = client.queue
+        while queue:
+            data = queue[0]
+            try:
+                sent = client.sock.send(data)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                if client not in self._dead:
+                    self._dead.append(client)
+                return
+            if sent < len(data):
+                queue[0] = data[sent:]
+                return
+            queue.popleft()
+        client.writing = False
+        self._sel.modify(client.sock, selectors.EVENT_READ, client)
+
+    def _reap(self) -> None:
+        dead, self._dead = self._dead, []
+        for client in dead:
+            self._drop(client)
+
+    def _drop(self, client: _Client) -> None:
+        if client not in self._all:
+            return
+        self._all.discard(client)
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.unregister(client.sock)
+        client.sock.close()
+        if client.ready:
+            self._clients.remove(client)
+            LOG.log(
+                logging.INFO if self.verbose else logging.DEBUG,
+                "client %s disconnected (%d frames sent, %d dropped), %d on the bus",
+                client.name,
+                client.frames_in,
+                client.drops,
+                len(self._clients),
+            )
