@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# The SocketCAN suite (tests marked `socketcan`: tests/socketcan and any in examples/), run inside
+# the UML guest with a real vcan0 (tools/uml/uml.py). Prints how many SocketCAN tests ran; fails
+# if none ran, if any failed, or (with CI=true) if any was skipped.
+#   bash tools/uml/run-socketcan-tests.sh [extra pytest args]
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+repo="$(cd "$here/../.." && pwd)"
+cd "$repo"
+py="$repo/.venv/bin/python"
+if [ ! -x "$py" ]; then
+    echo "run-socketcan-tests: no venv at $repo/.venv: run make setup first" >&2
+    exit 2
+fi
+cache="${CANRIG_UML_CACHE:-$repo/.cache/uml}"
+mkdir -p "$cache"
+junit="$cache/socketcan-junit.xml"
+rm -f "$junit"
+paths=(tests/socketcan)
+[ -d examples ] && paths+=(examples)
+
+start=$(date +%s.%N)
+set +e
+"$py" "$here/uml.py" run --rw "$cache" -C "$repo" -- \
+    "$py" -m pytest -m socketcan --junitxml="$junit" -o junit_family=xunit1 "${paths[@]}" "$@"
+rc=$?
+set -e
+end=$(date +%s.%N)
+
+"$py" - "$junit" "$rc" "$start" "$end" <<'PY'
+import os
+import sys
+import xml.etree.ElementTree as ET
+
+junit, rc, start, end = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+ci = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+if not os.path.exists(junit):
+    print(f"run-socketcan-tests: FAIL: no test report ({junit}); the guest run exited {rc}", file=sys.stderr)
+    sys.exit(rc or 1)
+root = ET.parse(junit).getroot()
+suites = [root] if root.tag == "testsuite" else list(root.iter("testsuite"))
+tot = {k: sum(int(s.get(k, 0)) for s in suites) for k in ("tests", "skipped", "failures", "errors")}
+ran = tot["tests"] - tot["skipped"]
+passed = ran - tot["failures"] - tot["errors"]
+print(
+    f"run-socketcan-tests: {ran} SocketCAN tests ran in the UML guest ({passed} passed, "
+    f"{tot['failures']} failed, {tot['errors']} errors), {tot['skipped']} skipped; "
+    f"{end - start:.1f} s in all"
+)
+bad = []
+if ran == 0:
+    bad.append("no SocketCAN test ran")
+if tot["skipped"] and ci:
+    bad.append(f"{tot['skipped']} SocketCAN tests skipped with CI=true")
+if rc not in (0, 5):
+    bad.append(f"pytest in the guest exited {rc}")
+if bad:
+    print("run-socketcan-tests: FAIL: " + "; ".join(bad), file=sys.stderr)
+    sys.exit(rc if rc not in (0, 5) else 1)
+PY
