@@ -1,0 +1,213 @@
+"""Road inputs of section 4: bump (eq 60), random ISO 8608 (eq 61), periodic (eq 62), flat.
+
+``road.at(t)`` returns ``(zr_f, zr_f_dot, zr_r, zr_r_dot)`` in m and m/s as plain floats, cheap
+enough for four calls per RK4 step and C1 in t so that solve_ivp sees a continuous tire force.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from rig.errors import RigError
+from rig.params import RoadParams, VehicleParams
+from rig.scenario import Scenario
+
+RoadSample = tuple[float, float, float, float]
+
+
+class Road(Protocol):
+    """What the plant needs from a road."""
+
+    def at(self, t: float) -> RoadSample: ...
+
+    def breakpoints(self) -> list[float]:
+        """Times in s where the road's second derivative jumps (solve_ivp restarts there)."""
+        ...
+
+
+class FlatRoad:
+    """zr = 0 on both wheels."""
+
+    def at(self, t: float) -> RoadSample:
+        return (0.0, 0.0, 0.0, 0.0)
+
+    def breakpoints(self) -> list[float]:
+        return []
+
+
+class BumpRoad:
+    """Eq 60: zr = hb/2 (1 - cos 8 pi t) on [1, 1.25] s; rear delayed by (a+b)/V (sec 4.1)."""
+
+    def __init__(self, params: RoadParams, vehicle: VehicleParams) -> None:
+        self.t0 = params.bump_start
+        self.t1 = params.bump_end
+        self.half = 0.5 * params.bump_height
+        self.w = 2.0 * math.pi / (params.bump_end - params.bump_start)  # rad/s, 8 pi for eq 60
+        self.delay = vehicle.wheelbase / params.bump_speed  # s, 0.216 s at 45 km/h
+
+    def _one(self, t: float) -> tuple[float, float]:
+        if t < self.t0 or t > self.t1:
+            return 0.0, 0.0
+        arg = self.w * (t - self.t0)  # cos(8 pi t) = cos(8 pi (t - 1)) for t0 = 1 s
+        return self.half * (1.0 - math.cos(arg)), self.half * self.w * math.sin(arg)
+
+    def at(self, t: float) -> RoadSample:
+        zf, zfd = self._one(t)
+        zr, zrd = self._one(t - self.delay)
+        return (zf, zfd, zr, zrd)
+
+    def breakpoints(self) -> list[float]:
+        return [self.t0, self.t1, self.t0 + self.delay, self.t1 + self.delay]
+
+
+class PeriodicRoad:
+    """Eq 62: sum of sines, the same on both wheels (as printed)."""
+
+    def __init__(self, params: RoadParams) -> None:
+        self.terms = [
+            (amp, 2.0 * math.pi * f)
+            for amp, f in zip(params.periodic_amplitudes, params.periodic_freqs_hz, strict=True)
+        ]
+
+    def at(self, t: float) -> RoadSample:
+        z = zd = 0.0
+        for amp, w in self.terms:
+            z += amp * math.sin(w * t)
+            zd += amp * w * math.cos(w * t)
+        return (z, zd, z, zd)
+
+    def breakpoints(self) -> list[float]:
+        return []
+
+
+def synthesize_profile(
+    params: RoadParams, length: float, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Spatial profile z(x), slope z' and curvature z'' on a uniform grid (eq 61).
+
+    Spectral synthesis: one-sided displacement PSD Gq(n) = Gq(n0) (n/n0)^-c for
+    n_min <= n <= n_max (zero outside), uniform random phases from ``seed``; the derivatives
+    come from the same spectrum (exact at the nodes). Returns (z in m, z' in m/m, z'' in 1/m,
+    grid step in m); the profile is not yet ramped in.
+    """
+    dx = params.grid_step
+    n_pts = 1 << max(10, math.ceil(math.log2(length / dx + 2.0)))  # power of 2, covers length
+    dn = 1.0 / (n_pts * dx)  # 1/m, frequency resolution
+    n = np.arange(n_pts // 2 + 1) * dn
+    band = (n >= params.n_min) & (n <= params.n_max)
+    gq = np.zeros_like(n)
+    gq[band] = params.gq_n0 * (n[band] / params.n0) ** (-params.waviness)
+    amp = np.sqrt(2.0 * gq * dn)  # m, cosine amplitude of each spectral line
+    phase = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, n.size)
+    spec = 0.5 * n_pts * amp * np.exp(1j * phase)  # irfft scaling: z = sum amp cos(...)
+    jw = 2j * math.pi * n
+    z = np.fft.irfft(spec, n=n_pts)
+    slope = np.fft.irfft(jw * spec, n=n_pts)
+    curv = np.fft.irfft(jw * jw * spec, n=n_pts)
+    return z, slope, curv, dx
+
+
+class RandomRoad:
+    """Eq 61 profile driven at V; rear wheel delayed by (a+b)/V; smooth start by a C2 ramp.
+
+    The profile is tabulated (value, slope, curvature) on a fine spatial grid and evaluated by
+    quintic Hermite interpolation: C2 in t, so solve_ivp's right-hand side is C1 (a C1 cubic
+    Hermite road made DOP853 take 13x more evaluations), and still plain-float cheap.
+    """
+
+    def __init__(
+        self, params: RoadParams, vehicle: VehicleParams, duration: float, seed: int
+    ) -> None:
+        self.speed = params.random_speed  # m/s
+        self.delay = vehicle.wheelbase / self.speed  # s, rear behind front
+        length = self.speed * (duration + 1.0) + 4.0 * params.grid_step  # m, margin of 1 s
+        z, z1, z2, dx = synthesize_profile(params, length, seed)
+        n_used = min(z.size, math.ceil(length / dx) + 2)
+        z, z1, z2 = z[:n_used], z1[:n_used], z2[:n_used]
+        x = np.arange(n_used) * dx
+        ramp_len = params.ramp_in * self.speed  # m
+        if ramp_len > 0.0:  # smootherstep w(s) = 10s^3 - 15s^4 + 6s^5: w, w', w'' = 0 at ends
+            s = np.minimum(x / ramp_len, 1.0)
+            w = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+            w1 = 30.0 * s * s * (1.0 - s) ** 2 / ramp_len
+            w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / ramp_len**2
+            z, z1, z2 = w * z, w1 * z + w * z1, w2 * z + 2.0 * w1 * z1 + w * z2
+        self.dx = dx
+        self.x_end = (n_used - 1) * dx
+        h = dx  # node derivatives pre-scaled to the unit interval
+        self._z: list[float] = z.tolist()
+        self._m: list[float] = (z1 * h).tolist()
+        self._c: list[float] = (z2 * (h * h)).tolist()
+        self._last = n_used - 1
+        self.profile_x = x
+        self.profile_z = z
+
+    def profile(self, x: float) -> tuple[float, float]:
+        """z(x) in m and dz/dx; zero before x = 0, error past the tabulated length."""
+        if x <= 0.0:
+            return 0.0, 0.0
+        u = x / self.dx
+        i = int(u)
+        if i >= self._last:
+            raise RigError(
+                f"random road evaluated at x = {x:.1f} m beyond its {self.x_end:.1f} m: "
+                "make the road with the run's duration"
+            )
+        s = u - i
+        zs, ms, cs = self._z, self._m, self._c
+        p0, p1, m0, m1, c0, c1 = zs[i], zs[i + 1], ms[i], ms[i + 1], cs[i], cs[i + 1]
+        s2 = s * s
+        s3 = s2 * s
+        t = 1.0 - s
+        t2 = t * t
+        t3 = t2 * t
+        # quintic Hermite in symmetric form: each end's basis is the other's mirrored
+        z = t3 * ((1.0 + 3.0 * s + 6.0 * s2) * p0 + (s + 3.0 * s2) * m0 + 0.5 * s2 * c0)
+        z += s3 * ((1.0 + 3.0 * t + 6.0 * t2) * p1 - (t + 3.0 * t2) * m1 + 0.5 * t2 * c1)
+        dz = t2 * (-30.0 * s2 * (p0 - p1) + (1.0 + 2.0 * s - 15.0 * s2) * m0)
+        dz += s2 * (-15.0 * t2 + 2.0 * t + 1.0) * m1
+        dz += 0.5 * s * t2 * (2.0 - 5.0 * s) * c0 + 0.5 * s2 * t * (3.0 - 5.0 * s) * c1
+        return z, dz / self.dx
+
+    def at(self, t: float) -> RoadSample:
+        v = self.speed
+        zf, sf = self.profile(v * t)
+        zr, sr = self.profile(v * (t - self.delay))
+        return (zf, sf * v, zr, sr * v)
+
+    def breakpoints(self) -> list[float]:
+        return []
+
+
+def make_road(
+    source: Scenario | RoadParams,
+    vehicle: VehicleParams | None = None,
+    duration: float | None = None,
+    *,
+    kind: str | None = None,
+) -> Road:
+    """The road of a scenario, or of ``RoadParams`` with an explicit ``kind``."""
+    if isinstance(source, Scenario):
+        params = source.road_params
+        kind = kind or source.road
+        vehicle = vehicle or source.vehicle
+        duration = duration if duration is not None else source.duration
+    else:
+        params = source
+        if kind is None:
+            raise RigError("make_road(RoadParams) needs kind= bump|random|periodic|flat")
+    vehicle = vehicle or VehicleParams()
+    if kind == "flat":
+        return FlatRoad()
+    if kind == "bump":
+        return BumpRoad(params, vehicle)
+    if kind == "periodic":
+        return PeriodicRoad(params)
+    if kind == "random":
+        if duration is None:
+            raise RigError("the random road needs the run's duration")
+        return RandomRoad(params, vehicle, duration, params.seed)
+    raise RigError(f"road {kind!r} is not valid: use one of bump|random|periodic|flat")
