@@ -1,0 +1,146 @@
+"""Offline simulator: ``continuous`` (solve_ivp), ``zoh`` (1 kHz digital ECU), ``hil`` (codec).
+
+``continuous`` is the paper's setting (the law acts in continuous time, estimates are ODE
+states); ``zoh`` is what a digital ECU does (one law step per 1 ms tick, force held, delay
+and actuator saturation); ``hil`` runs the real DBC codec in-process via ``rig.loop``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import cast
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ecu.calibration import ControllerParams, Split
+from ecu.controllers import Measurement, law, make_controller
+from rig.actuators import ActuatorModel
+from rig.errors import RigError
+from rig.plant import Accelerations, Plant, make_accelerations
+from rig.roads import RoadSample, make_road
+from rig.scenario import Scenario
+from rig.summary import ECU_FIELDS, PLANT_FIELDS, Record, record_from_rows
+
+#: solve_ivp tolerances of the continuous reference (tight: it is the yardstick for zoh).
+RTOL = 1e-10
+ATOL = 1e-12
+
+
+def controller_params(scenario: Scenario) -> ControllerParams:
+    """The ECU calibration for a scenario: paper defaults, the scenario's split and u_max."""
+    return dataclasses.replace(
+        ControllerParams(),
+        split=cast(Split, scenario.split),
+        u_max=scenario.actuator.u_max,
+    )
+
+
+def simulate(scenario: Scenario) -> tuple[Record, Record]:
+    """Run ``scenario`` offline; returns (plant record, ECU record) of N ticks each."""
+    if scenario.impl == "continuous":
+        return simulate_continuous(scenario)
+    if scenario.impl == "zoh":
+        return simulate_zoh(scenario)
+    try:
+        from rig.loop import simulate_offline_hil
+    except ImportError as exc:
+        raise RigError(f"--impl hil needs rig.loop, which is not available: {exc}") from None
+    return simulate_offline_hil(scenario)
+
+
+def simulate_zoh(scenario: Scenario) -> tuple[Record, Record]:
+    """1 kHz digital ECU: controller stepped once per tick, forces held, delay, saturation."""
+    dt = scenario.dt
+    road = make_road(scenario)
+    plant = Plant(scenario.vehicle, road, dt, scenario.substeps, scenario.initial_state())
+    ctrl = make_controller(scenario.controller, scenario.case, controller_params(scenario), dt)
+    act = ActuatorModel(scenario.actuator, dt, scenario.delay_ticks)
+    prow: list[tuple[float, ...]] = []
+    erow: list[tuple[float, ...]] = []
+    pappend, eappend = prow.append, erow.append
+    for k in range(scenario.n_ticks):
+        t = k * dt
+        x = plant.state
+        cmd = ctrl.step(Measurement(*x), t)
+        uf, ur, _ = act.step(cmd.uf, cmd.ur)
+        d = plant.step(uf, ur)
+        pappend(
+            (t, *x, d.zc_acc, d.phi_acc, d.zr_f, d.zr_r, d.travel_f, d.travel_r)
+            + (d.tire_force_f, d.tire_force_r, d.load_ratio_f, d.load_ratio_r)
+            + (cmd.uf, cmd.ur, uf, ur, 1.0)
+        )
+        eappend((t, *ctrl.diag))
+    return record_from_rows(PLANT_FIELDS, prow), record_from_rows(ECU_FIELDS, erow)
+
+
+def simulate_continuous(scenario: Scenario) -> tuple[Record, Record]:
+    """The paper's continuous-time closed loop: solve_ivp on [x, theta_hat], sampled at 1 ms.
+
+    Integration restarts at every time where the road or the reference loses smoothness.
+    """
+    dt = scenario.dt
+    n = scenario.n_ticks
+    grid = np.arange(n) * dt
+    t_end = float(grid[-1])
+    road = make_road(scenario)
+    acc = make_accelerations(scenario.vehicle)
+    params = controller_params(scenario)
+    kind, case, at = scenario.controller, scenario.case, road.at
+
+    def rhs(t: float, y: np.ndarray) -> list[float]:
+        x = y[:8].tolist()
+        o = law(kind, x, float(y[8]), float(y[9]), t, params, case)
+        a2, a4, a6, a8 = acc(*x, *at(t), o.uf, o.ur)
+        return [x[1], a2, x[3], a4, x[5], a6, x[7], a8, o.theta1_dot, o.theta2_dot]
+
+    breaks = sorted({0.0, t_end, *(b for b in (*road.breakpoints(), params.t_ur) if 0 < b < t_end)})
+    y0 = np.array([*scenario.initial_state(), params.theta1_0, params.theta2_0])
+    states = np.empty((n, 10))
+    states[0] = y0
+    for t0, t1 in zip(breaks[:-1], breaks[1:], strict=True):
+        sel = np.nonzero((grid > t0) & (grid <= t1))[0]
+        t_eval = grid[sel]
+        if not (sel.size and t_eval[-1] == t1):  # also sample the segment's end for y0
+            t_eval = np.append(t_eval, t1)
+        sol = solve_ivp(rhs, (t0, t1), y0, method="DOP853", t_eval=t_eval, rtol=RTOL, atol=ATOL)
+        if not sol.success:
+            raise RigError(f"continuous simulation failed at t = {t0:.3f} s: {sol.message}")
+        states[sel] = sol.y.T[: sel.size]
+        y0 = sol.y[:, -1]
+    return _continuous_records(scenario, grid, states, road.at, acc, params)
+
+
+def _continuous_records(
+    scenario: Scenario,
+    grid: np.ndarray,
+    states: np.ndarray,
+    at: Callable[[float], RoadSample],
+    acc: Accelerations,
+    params: ControllerParams,
+) -> tuple[Record, Record]:
+    v = scenario.vehicle
+    inv_ff, inv_fr = 1.0 / v.static_load_front, 1.0 / v.static_load_rear
+    prow: list[tuple[float, ...]] = []
+    erow: list[tuple[float, ...]] = []
+    for t, row in zip(grid.tolist(), states.tolist(), strict=True):
+        x, th1, th2 = row[:8], row[8], row[9]
+        o = law(scenario.controller, x, th1, th2, t, params, scenario.case)
+        zrf, zrfd, zrr, zrrd = at(t)
+        a2, a4, _, _ = acc(*x, zrf, zrfd, zrr, zrrd, o.uf, o.ur)
+        sp = math.sin(x[2])
+        ftf = v.ktf * (x[4] - zrf) + v.ctf * (x[5] - zrfd)
+        ftr = v.ktr * (x[6] - zrr) + v.ctr * (x[7] - zrrd)
+        travel_f = x[0] + v.a * sp - x[4]
+        travel_r = x[0] - v.b * sp - x[6]
+        prow.append(
+            (t, *x, a2, a4, zrf, zrr, travel_f, travel_r, ftf, ftr)
+            + (abs(ftf) * inv_ff, abs(ftr) * inv_fr, o.uf, o.ur, o.uf, o.ur, 1.0)
+        )
+        erow.append(
+            (t, o.x1r, o.x3r, o.e1, o.e2, o.e3, o.e4, th1, th2)
+            + (o.uf_demand, o.ur_demand, o.uf, o.ur)
+        )
+    return record_from_rows(PLANT_FIELDS, prow), record_from_rows(ECU_FIELDS, erow)
