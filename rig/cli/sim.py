@@ -1,0 +1,129 @@
+"""``rig sim``: run one scenario offline (continuous, zoh or hil) and print its metrics."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from rig.errors import RigError
+from rig.scenario import CASES, CONTROLLERS, IMPLS, ROADS, SPLITS, Scenario
+from rig.summary import make_summary, summary_json, write_summary
+
+#: Metric -> unit, in the order of the human table.
+UNITS: dict[str, str] = {
+    "rms_zc_acc": "m/s^2",
+    "rms_phi_acc": "rad/s^2",
+    "peak_zc_acc": "m/s^2",
+    "peak_phi_acc": "rad/s^2",
+    "peak_travel_front": "m",
+    "peak_travel_rear": "m",
+    "peak_load_ratio_front": "1",
+    "peak_load_ratio_rear": "1",
+    "peak_force_front": "N",
+    "peak_force_rear": "N",
+    "peak_e1": "m",
+    "peak_e3": "rad",
+    "theta1_hat_end": "1/kg",
+    "theta2_hat_end": "1/(kg m^2)",
+    "saturated_ticks": "ticks",
+    "constraints_ok": "",
+}
+
+#: CLI option -> Scenario field.
+_FIELDS = ("road", "case", "controller", "duration", "impl", "delay_ticks", "substeps", "split")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _int_at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "sim",
+        help="offline simulation of one scenario (continuous | zoh | hil)",
+        description=__doc__,
+    )
+    p.add_argument("--road", choices=ROADS, help="road input (sec 4; default bump)")
+    p.add_argument("--case", choices=CASES, help="initial state case (default II)")
+    p.add_argument("--controller", choices=CONTROLLERS, help="control law (default qlf)")
+    p.add_argument("--duration", type=_positive_float, help="simulated seconds (default 5)")
+    p.add_argument("--impl", choices=IMPLS, help="continuous | zoh (default) | hil")
+    p.add_argument("--delay-ticks", type=_int_at_least(0), help="transport delay, ticks")
+    p.add_argument("--substeps", type=_int_at_least(1), help="RK4 substeps per 1 ms tick")
+    p.add_argument("--split", choices=SPLITS, help="wheel force split: exact (default) | paper")
+    p.add_argument("--seed", type=_int_at_least(0), help="random road seed")
+    p.add_argument("--scenario", metavar="FILE.toml", help="scenario file; options override it")
+    p.add_argument("--json", action="store_true", help="print the summary JSON")
+    p.add_argument("--out", metavar="FILE.json", help="write the summary JSON to FILE")
+    p.set_defaults(func=run)
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario file (if any), then every option given on the command line."""
+    base = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
+    changes = {f: getattr(args, f) for f in _FIELDS if getattr(args, f) is not None}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    return base.replace(**changes)
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """A short human table of the metrics with units, and the RMS windows."""
+    sc = summary["scenario"]
+    lines = [
+        f"rig sim: road {sc['road']}, case {sc['case']}, controller {sc['controller']}, "
+        f"impl {sc['impl']}, {sc['duration']:g} s, delay {sc['delay_ticks']} ticks",
+    ]
+    metrics = summary["metrics"]
+    for name, unit in UNITS.items():
+        value = metrics.get(name)
+        if isinstance(value, bool):
+            text = "yes" if value else "NO"
+        elif isinstance(value, int):
+            text = str(value)
+        elif isinstance(value, float):
+            text = f"{value:.6g}"
+        else:
+            text = "-"
+        lines.append(f"  {name:<24} {text:>14} {unit}")
+    for window, m in summary["rms_windows"].items():
+        lines.append(
+            f"  RMS over {window:>2} s: zc_acc {m['rms_zc_acc']:.6g} m/s^2, "
+            f"phi_acc {m['rms_phi_acc']:.6g} rad/s^2"
+        )
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.sim import simulate  # scipy and the ECU load only when a run is asked for
+
+    scenario = scenario_from_args(args)
+    plant, ecu = simulate(scenario)
+    summary = make_summary("sim", scenario, plant, ecu)
+    if args.out:
+        try:
+            write_summary(args.out, summary)
+        except OSError as exc:
+            raise RigError(f"--out {args.out}: cannot write the summary: {exc}") from None
+    print(summary_json(summary) if args.json else format_table(summary))
+    return 0
