@@ -71,7 +71,11 @@ class Capture:
     def __init__(self, argv: list[str]) -> None:
         self.argv = argv
         self.proc = subprocess.Popen(
-            argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         self.lines: list[str] = []
         self._cond = threading.Condition()
@@ -109,7 +113,9 @@ class Capture:
                     self.lines.clear()
                 return
         self.stop()
-        raise AssertionError(f"{self.argv[0]} printed no sync frame within {timeout} s: {self.stderr()}")
+        raise AssertionError(
+            f"{self.argv[0]} printed no sync frame within {timeout} s: {self.stderr()}"
+        )
 
     def stop(self) -> list[str]:
         if self.proc.poll() is None:
@@ -137,7 +143,9 @@ class Capture:
                 f.close()
 
 
-def recv_all(bus: can.BusABC, n: int, timeout: float = 5.0, skip_id: int | None = SYNC_ID) -> list[can.Message]:
+def recv_all(
+    bus: can.BusABC, n: int, timeout: float = 5.0, skip_id: int | None = SYNC_ID
+) -> list[can.Message]:
     """Receive ``n`` frames (ignoring ``skip_id``) or fail after ``timeout`` seconds."""
     out: list[can.Message] = []
     deadline = time.monotonic() + timeout

@@ -9,6 +9,7 @@ from __future__ import annotations
 import subprocess
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
@@ -73,11 +74,23 @@ def test_python_can_classic_frames(pair) -> None:
 def test_python_can_fd_frames(pair) -> None:
     tx, rx = pair
     sent = [
-        can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, bitrate_switch=True,
-                    data=bytes(range(64))),
-        can.Message(arbitration_id=0x110, is_extended_id=False, is_fd=True, data=bytes(range(8, 20))),
-        can.Message(arbitration_id=0x18DAF110, is_extended_id=True, is_fd=True, bitrate_switch=True,
-                    data=bytes(range(100, 132))),
+        can.Message(
+            arbitration_id=0x100,
+            is_extended_id=False,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(64)),
+        ),
+        can.Message(
+            arbitration_id=0x110, is_extended_id=False, is_fd=True, data=bytes(range(8, 20))
+        ),
+        can.Message(
+            arbitration_id=0x18DAF110,
+            is_extended_id=True,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(100, 132)),
+        ),
     ]
     for m in sent:
         tx.send(m)
@@ -90,12 +103,17 @@ def test_candump_captures_dbc_frames_from_python_can(vcan0_fd: str) -> None:
     need_tool("candump")
     db = load_dbc()
     tx = _bus(vcan0_fd)
-    sent: list[tuple[str, can.Message, dict]] = []
+    sent: list[tuple[str, can.Message, Any]] = []
     for m in db.messages:
         values = _dbc_values(m)
         data = m.encode(values, strict=False)
-        msg = can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame,
-                          is_fd=m.is_fd, bitrate_switch=m.is_fd, data=data)
+        msg = can.Message(
+            arbitration_id=m.frame_id,
+            is_extended_id=m.is_extended_frame,
+            is_fd=m.is_fd,
+            bitrate_switch=m.is_fd,
+            data=data,
+        )
         sent.append((m.name, msg, m.decode(data, decode_choices=False)))
     assert sent, "the DBC has no messages"
     try:
@@ -103,8 +121,10 @@ def test_candump_captures_dbc_frames_from_python_can(vcan0_fd: str) -> None:
             cap.wait_ready(tx)
             for _, msg, _ in sent:
                 tx.send(msg)
-            ok = cap.wait_for(lambda lines: len([x for x in lines if f" {SYNC_ID:03X}#" not in x])
-                              >= len(sent), timeout=5.0)
+            ok = cap.wait_for(
+                lambda lines: len([x for x in lines if f" {SYNC_ID:03X}#" not in x]) >= len(sent),
+                timeout=5.0,
+            )
             lines = [x for x in cap.stop() if f" {SYNC_ID:03X}#" not in x]
         assert ok, f"candump printed {lines}"
     finally:
@@ -127,20 +147,40 @@ def test_cansend_frames_reach_python_can(vcan0_fd: str) -> None:
     need_tool("cansend")
     rx = _bus(vcan0_fd)
     cases = [
-        ("123#DEADBEEF", can.Message(arbitration_id=0x123, is_extended_id=False,
-                                     data=bytes.fromhex("DEADBEEF"))),
-        ("1F334455#1122334455667788", can.Message(arbitration_id=0x1F334455, is_extended_id=True,
-                                                  data=bytes.fromhex("1122334455667788"))),
-        ("100##1" + bytes(range(32)).hex().upper(),
-         can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, bitrate_switch=True,
-                     data=bytes(range(32)))),
-        ("310##0" + bytes(range(64)).hex(),
-         can.Message(arbitration_id=0x310, is_extended_id=False, is_fd=True, data=bytes(range(64)))),
+        (
+            "123#DEADBEEF",
+            can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes.fromhex("DEADBEEF")),
+        ),
+        (
+            "1F334455#1122334455667788",
+            can.Message(
+                arbitration_id=0x1F334455,
+                is_extended_id=True,
+                data=bytes.fromhex("1122334455667788"),
+            ),
+        ),
+        (
+            "100##1" + bytes(range(32)).hex().upper(),
+            can.Message(
+                arbitration_id=0x100,
+                is_extended_id=False,
+                is_fd=True,
+                bitrate_switch=True,
+                data=bytes(range(32)),
+            ),
+        ),
+        (
+            "310##0" + bytes(range(64)).hex(),
+            can.Message(
+                arbitration_id=0x310, is_extended_id=False, is_fd=True, data=bytes(range(64))
+            ),
+        ),
     ]
     try:
         for text, _ in cases:
-            subprocess.run(["cansend", vcan0_fd, text], check=True, timeout=10,
-                           stdin=subprocess.DEVNULL)
+            subprocess.run(
+                ["cansend", vcan0_fd, text], check=True, timeout=10, stdin=subprocess.DEVNULL
+            )
         got = recv_all(rx, len(cases), timeout=2.0)
     finally:
         rx.shutdown()
@@ -154,12 +194,31 @@ def test_cangen_traffic(vcan0_fd: str) -> None:
     n = 200
     try:
         # classic: fixed ID 0x42, 8 bytes, incrementing payload; then FD with BRS, 64 bytes
-        p = subprocess.Popen(["cangen", vcan0_fd, "-n", str(n), "-g", "0", "-I", "42", "-L", "8",
-                              "-D", "i"], stdin=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            ["cangen", vcan0_fd, "-n", str(n), "-g", "0", "-I", "42", "-L", "8", "-D", "i"],
+            stdin=subprocess.DEVNULL,
+        )
         classic = recv_all(rx, n, timeout=10.0)
         assert p.wait(10) == 0
-        p = subprocess.Popen(["cangen", vcan0_fd, "-n", str(n), "-g", "0", "-f", "-b", "-I", "43",
-                              "-L", "64", "-D", "i"], stdin=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            [
+                "cangen",
+                vcan0_fd,
+                "-n",
+                str(n),
+                "-g",
+                "0",
+                "-f",
+                "-b",
+                "-I",
+                "43",
+                "-L",
+                "64",
+                "-D",
+                "i",
+            ],
+            stdin=subprocess.DEVNULL,
+        )
         fd = recv_all(rx, n, timeout=10.0)
         assert p.wait(10) == 0
     finally:

@@ -21,7 +21,13 @@ LINUX_REBOOT_CMD_POWER_OFF = 0x4321FEDC
 MS_NOSUID, MS_NODEV, MS_NOEXEC = 2, 4, 8
 
 libc = ctypes.CDLL(None, use_errno=True)
-libc.mount.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulong, ctypes.c_char_p]
+libc.mount.argtypes = [
+    ctypes.c_char_p,
+    ctypes.c_char_p,
+    ctypes.c_char_p,
+    ctypes.c_ulong,
+    ctypes.c_char_p,
+]
 libc.syscall.restype = ctypes.c_long
 
 
@@ -49,9 +55,13 @@ def load_module(path: str) -> None:
 
 
 def ip(*args: str, env: dict[str, str]) -> None:
-    p = subprocess.run(["ip", *args], env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True)
+    p = subprocess.run(
+        ["ip", *args], env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True
+    )
     if p.returncode != 0:
-        raise RuntimeError(f"ip {' '.join(args)} failed ({p.returncode}): {(p.stdout + p.stderr).strip()}")
+        raise RuntimeError(
+            f"ip {' '.join(args)} failed ({p.returncode}): {(p.stdout + p.stderr).strip()}"
+        )
 
 
 def power_off() -> None:
@@ -105,11 +115,18 @@ def main() -> None:
         mount("proc", "/proc", "proc", MS_NOSUID | MS_NODEV | MS_NOEXEC)
         t_init = uptime()
         setup(spec)
-        say(f"guest up at {uptime():.2f} s guest uptime (PID 1 at {t_init:.2f} s; kernel {os.uname().release}; vcan0 mtu 72)")
+        say(
+            f"guest up at {uptime():.2f} s guest uptime (PID 1 at {t_init:.2f} s; "
+            f"kernel {os.uname().release}; vcan0 mtu 72)"
+        )
         pipe = not spec.get("console_is_tty", False)
         proc = subprocess.Popen(
-            spec["cmd"], cwd=spec["cwd"], env=spec["env"], stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE if pipe else None, stderr=subprocess.STDOUT if pipe else None,
+            spec["cmd"],
+            cwd=spec["cwd"],
+            env=spec["env"],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE if pipe else None,
+            stderr=subprocess.STDOUT if pipe else None,
         )
         if pipe:
             assert proc.stdout is not None

@@ -14,14 +14,14 @@ if [ ! -x "$py" ]; then
 fi
 cache="${CANRIG_UML_CACHE:-$repo/.cache/uml}"
 mkdir -p "$cache"
-junit="$cache/socketcan-junit.xml"
-rm -f "$junit"
+junit="$(mktemp "$cache/socketcan-junit.XXXXXX.xml")"  # own file: runs may overlap
+trap 'rm -f "$junit"' EXIT
 paths=(tests/socketcan)
 [ -d examples ] && paths+=(examples)
 
 start=$(date +%s.%N)
 set +e
-"$py" "$here/uml.py" run --rw "$cache" -C "$repo" -- \
+"$py" "$here/uml.py" run --rw "$cache" -C "$repo" --timeout "${CANRIG_SOCKETCAN_TIMEOUT:-600}" -- \
     "$py" -m pytest -m socketcan --junitxml="$junit" -o junit_family=xunit1 "${paths[@]}" "$@"
 rc=$?
 set -e
@@ -34,7 +34,7 @@ import xml.etree.ElementTree as ET
 
 junit, rc, start, end = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
 ci = os.environ.get("CI", "").lower() in ("1", "true", "yes")
-if not os.path.exists(junit):
+if not os.path.exists(junit) or os.path.getsize(junit) == 0:
     print(f"run-socketcan-tests: FAIL: no test report ({junit}); the guest run exited {rc}", file=sys.stderr)
     sys.exit(rc or 1)
 root = ET.parse(junit).getroot()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import fcntl
 import json
 import os
 import re
@@ -109,15 +110,18 @@ def _host_codename() -> str:
     return ""
 
 
-def find_mirror() -> tuple[str, str | None, str]:
+def find_mirror(etc: Path = Path("/etc/apt")) -> tuple[str, str | None, str]:
     """(URI, Signed-By keyring or None, host suite) of the machine's Debian main archive."""
     codename = _host_codename()
     override = os.environ.get("CANRIG_UML_MIRROR")
     if override:
         return override, None, codename
     entries: list[tuple[str, list[str], list[str], str | None]] = []  # uri, suites, comps, key
-    etc = Path("/etc/apt")
-    files = sorted((etc / "sources.list.d").glob("*.sources")) if (etc / "sources.list.d").is_dir() else []
+    files = (
+        sorted((etc / "sources.list.d").glob("*.sources"))
+        if (etc / "sources.list.d").is_dir()
+        else []
+    )
     for f in files:
         try:
             text = f.read_text()
@@ -127,8 +131,14 @@ def find_mirror() -> tuple[str, str | None, str]:
             if "deb" not in st.get("types", "").split() or st.get("enabled", "yes") == "no":
                 continue
             for uri in st.get("uris", "").split():
-                entries.append((uri, st.get("suites", "").split(), st.get("components", "").split(),
-                                st.get("signed-by")))
+                entries.append(
+                    (
+                        uri,
+                        st.get("suites", "").split(),
+                        st.get("components", "").split(),
+                        st.get("signed-by"),
+                    )
+                )
     lists = [etc / "sources.list"]
     if (etc / "sources.list.d").is_dir():
         lists += sorted((etc / "sources.list.d").glob("*.list"))
@@ -144,22 +154,35 @@ def find_mirror() -> tuple[str, str | None, str]:
                 continue
             opts = m.group(1) or ""
             key = re.search(r"signed-by=(\S+?)\]?(\s|$)", opts)
-            entries.append((m.group(2), [m.group(3)], m.group(4).split(), key.group(1) if key else None))
+            entries.append(
+                (m.group(2), [m.group(3)], m.group(4).split(), key.group(1) if key else None)
+            )
 
     def is_debian_main(e: tuple[str, list[str], list[str], str | None]) -> bool:
         uri, suites, comps, _ = e
-        return "main" in comps and "security" not in uri and re.search(r"/debian/?$", uri) is not None
+        return (
+            "main" in comps and "security" not in uri and re.search(r"/debian/?$", uri) is not None
+        )
 
-    # Prefer the entry for the host's own release (not -updates/-security), then any Debian main.
+    def keyring(e: tuple[str, list[str], list[str], str | None]) -> str | None:
+        # a keyring file path is reused; an inline key block is not (apt's trusted keys apply)
+        return e[3] if e[3] and e[3].startswith("/") else None
+
+    # Prefer the entry for the host's own release (not -updates/-security), then any Debian main,
+    # then anything with the host's suite and 'main' that is not a security archive.
     for e in entries:
         if is_debian_main(e) and (codename in e[1] or not codename):
-            return e[0], e[3], codename
+            return e[0], keyring(e), codename
     for e in entries:
         if is_debian_main(e):
-            return e[0], e[3], codename
+            return e[0], keyring(e), codename
+    for e in entries:
+        if codename and codename in e[1] and "main" in e[2] and "security" not in e[0]:
+            return e[0], keyring(e), codename
     raise UmlError(
         "no Debian apt mirror is configured on this machine (looked for a 'deb' source with a "
-        ".../debian URI and component 'main' in /etc/apt/sources.list and /etc/apt/sources.list.d/); "
+        ".../debian URI and component 'main' in /etc/apt/sources.list and "
+        "/etc/apt/sources.list.d/); "
         "configure one, or set CANRIG_UML_MIRROR=<Debian mirror URI>"
     )
 
@@ -170,7 +193,13 @@ def find_mirror() -> tuple[str, str | None, str]:
 def _apt_setup(cache: Path, suites: list[str]) -> dict[str, str]:
     uri, signed_by, _ = find_mirror()
     apt = cache / "apt"
-    for d in ("lists/partial", "cache/archives/partial", "sources.list.d", "preferences.d", "state"):
+    for d in (
+        "lists/partial",
+        "cache/archives/partial",
+        "sources.list.d",
+        "preferences.d",
+        "state",
+    ):
         (apt / d).mkdir(parents=True, exist_ok=True)
     status = apt / "status"
     if not status.exists():
@@ -218,7 +247,9 @@ def _run(cmd: list[str], what: str, **kw) -> subprocess.CompletedProcess[str]:
     try:
         p = subprocess.run(cmd, text=True, capture_output=True, stdin=subprocess.DEVNULL, **kw)
     except FileNotFoundError as exc:
-        raise UmlError(f"{what}: {cmd[0]} not found ({exc}); this needs a Debian/Ubuntu host with apt and dpkg") from exc
+        raise UmlError(
+            f"{what}: {cmd[0]} not found ({exc}); this needs a Debian/Ubuntu host with apt and dpkg"
+        ) from exc
     if p.returncode != 0:
         tail = "\n".join((p.stdout + p.stderr).strip().splitlines()[-15:])
         raise UmlError(f"{what} failed (exit {p.returncode}): {shlex.join(cmd)}\n{tail}")
@@ -230,14 +261,23 @@ def _unpacked(cache: Path, name: str) -> Path:
 
 
 def fetch(verbose: bool = False) -> dict:
-    """Make sure the patched UML kernel, its glibc and modules are in the cache; return the stamp."""
+    """Make sure the patched UML kernel, its glibc and modules are cached; return the stamp."""
     cache = cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # concurrent first runs: one downloads, the others wait
+        return _fetch_locked(cache)
+
+
+def _fetch_locked(cache: Path) -> dict:
     stamp_file = cache / "stamp.json"
     if stamp_file.exists():
         try:
             stamp = json.loads(stamp_file.read_text())
-            if stamp.get("version") == STAMP_VERSION and Path(stamp["linux"]).is_file() and all(
-                Path(m).is_file() for m in stamp["modules"]
+            if (
+                stamp.get("version") == STAMP_VERSION
+                and Path(stamp["linux"]).is_file()
+                and all(Path(m).is_file() for m in stamp["modules"])
             ):
                 return stamp
         except (ValueError, KeyError, TypeError):
@@ -251,13 +291,29 @@ def fetch(verbose: bool = False) -> dict:
     suites = [uml_suite, libc_suite]
     if not host_patchelf:
         if not host_suite:
-            raise UmlError("patchelf is not installed and the host's Debian release is unknown: apt-get install patchelf")
+            raise UmlError(
+                "patchelf is not installed and the host's Debian release is unknown: "
+                "apt-get install patchelf"
+            )
         suites.append(host_suite)
     suites = list(dict.fromkeys(suites))
     env = _apt_setup(cache, suites)
-    log(f"downloading {UML_PKG}/{uml_suite}, {LIBC_PKG}/{libc_suite}"
-        + ("" if host_patchelf else f", {PATCHELF_PKG}/{host_suite}") + " (once; cached in " + str(cache) + ")")
-    _run(["apt-get", "update", "-q"], "apt-get update (private config: " + env["APT_CONFIG"] + ")", env=env)
+    log(
+        f"downloading {UML_PKG}/{uml_suite}, {LIBC_PKG}/{libc_suite}"
+        + ("" if host_patchelf else f", {PATCHELF_PKG}/{host_suite}")
+        + " (once; cached in "
+        + str(cache)
+        + ")"
+    )
+    upd = _run(
+        ["apt-get", "update", "-q"],
+        "apt-get update (private config: " + env["APT_CONFIG"] + ")",
+        env=env,
+    )
+    # apt-get update exits 0 even when the mirror refuses or is unreachable: keep its complaints
+    complaints = [
+        x for x in (upd.stdout + upd.stderr).splitlines() if x.startswith(("W:", "E:", "Err:"))
+    ]
     debs = cache / "debs"
     debs.mkdir(exist_ok=True)
     want = [f"{UML_PKG}/{uml_suite}", f"{LIBC_PKG}/{libc_suite}"]
@@ -265,7 +321,22 @@ def fetch(verbose: bool = False) -> dict:
         want.append(f"{PATCHELF_PKG}/{host_suite}")
     for old in debs.glob("*.deb"):
         old.unlink()
-    _run(["apt-get", "download", "-q", *want], "apt-get download " + " ".join(want), env=env, cwd=debs)
+    try:
+        _run(
+            ["apt-get", "download", "-q", *want],
+            "apt-get download " + " ".join(want),
+            env=env,
+            cwd=debs,
+        )
+    except UmlError as exc:
+        if complaints:
+            raise UmlError(
+                f"{exc}\napt-get update with the private config ({env['APT_CONFIG']}) said:\n"
+                + "\n".join(complaints[-10:])
+                + "\n(mirror refused or unreachable? "
+                "set CANRIG_UML_MIRROR to another Debian mirror)"
+            ) from exc
+        raise
     found: dict[str, Path] = {}
     for deb in sorted(debs.glob("*.deb")):
         name = deb.name.split("_", 1)[0]
@@ -327,11 +398,23 @@ def fetch(verbose: bool = False) -> dict:
         "mirror_suites": suites,
     }
     # sanity check: the patched kernel starts (prints its version)
-    p = subprocess.run([str(linux), "--version"], capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    p = subprocess.run(
+        [str(linux), "--version"], capture_output=True, text=True, stdin=subprocess.DEVNULL
+    )
     if p.returncode != 0:
-        raise UmlError(f"patched {linux} does not start (exit {p.returncode}): {(p.stdout + p.stderr).strip()[-500:]}")
+        raise UmlError(
+            f"patched {linux} does not start (exit {p.returncode}): "
+            f"{(p.stdout + p.stderr).strip()[-500:]}"
+        )
     stamp_file.write_text(json.dumps(stamp, indent=1) + "\n")
-    log(f"cached UML {versions.get(UML_PKG)} (kernel {kver}), glibc {versions.get(LIBC_PKG)} in {time.monotonic() - t0:.1f} s")
+    # what is unpacked and patched is all a run needs: drop the .debs and the package lists
+    shutil.rmtree(debs, ignore_errors=True)
+    for d in ("lists", "cache"):
+        shutil.rmtree(cache / "apt" / d, ignore_errors=True)
+    log(
+        f"cached UML {versions.get(UML_PKG)} (kernel {kver}), glibc {versions.get(LIBC_PKG)} "
+        f"in {time.monotonic() - t0:.1f} s"
+    )
     return stamp
 
 
@@ -342,12 +425,22 @@ def _default_env() -> dict[str, str]:
     env = dict(os.environ)
     # The guest has its own tmpfs /tmp; a host TMPDIR (e.g. under /dev/shm) is not visible there.
     env.pop("TMPDIR", None)
+    # The root file system is read-only in the guest (only the work dir and --rw paths are
+    # writable): per-user caches go to the guest's tmpfs unless the caller chose a place.
+    env.setdefault("XDG_CACHE_HOME", "/tmp/.cache")
+    env.setdefault("MPLCONFIGDIR", "/tmp/.config/matplotlib")
     env["CANRIG_IN_UML"] = "1"
     return env
 
 
-def run(cmd: list[str], cwd: str | None = None, rw: list[str] | None = None, timeout: float = 900,
-        verbose: bool = False, mem: str | None = None) -> int:
+def run(
+    cmd: list[str],
+    cwd: str | None = None,
+    rw: list[str] | None = None,
+    timeout: float = 900,
+    verbose: bool = False,
+    mem: str | None = None,
+) -> int:
     stamp = fetch(verbose)
     cache = cache_dir()
     cwd = str(Path(cwd or os.getcwd()).resolve())
@@ -374,14 +467,29 @@ def run(cmd: list[str], cwd: str | None = None, rw: list[str] | None = None, tim
     (rundir / "spec.json").write_text(json.dumps(spec))
     mem = mem or os.environ.get("CANRIG_UML_MEM", "1024M")
     boot = [
-        stamp["linux"], f"mem={mem}", "root=/dev/root", "rootfstype=hostfs", "rootflags=/", "ro",
-        *([] if os.environ.get("CANRIG_UML_LOUD") else ["quiet"]), f"init={GUEST_INIT_SH}", "con0=null,fd:1", "con=null", "ssl=null",
-        f"uml_dir={uml_dir}", f"umid={umid}",
-        f"CANRIG_UML_PYTHON={sys.executable}", f"CANRIG_UML_INIT={GUEST_INIT_PY}",
+        stamp["linux"],
+        f"mem={mem}",
+        "root=/dev/root",
+        "rootfstype=hostfs",
+        "rootflags=/",
+        "ro",
+        *([] if os.environ.get("CANRIG_UML_LOUD") else ["quiet"]),
+        f"init={GUEST_INIT_SH}",
+        "con0=null,fd:1",
+        "con=null",
+        "ssl=null",
+        f"uml_dir={uml_dir}",
+        f"umid={umid}",
+        f"CANRIG_UML_PYTHON={sys.executable}",
+        f"CANRIG_UML_INIT={GUEST_INIT_PY}",
         f"CANRIG_UML_SPEC={rundir / 'spec.json'}",
     ]
     shm = "/dev/shm" if os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
-    lenv = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "TMPDIR": shm, "HOME": os.environ.get("HOME", "/")}
+    lenv = {
+        "PATH": os.environ.get("PATH", "/usr/bin:/bin"),
+        "TMPDIR": shm,
+        "HOME": os.environ.get("HOME", "/"),
+    }
     if verbose:
         log("boot: " + shlex.join(boot))
     t0 = time.monotonic()
@@ -389,8 +497,14 @@ def run(cmd: list[str], cwd: str | None = None, rw: list[str] | None = None, tim
     t_up = t_done = None
     status: int | None = None
     try:
-        proc = subprocess.Popen(boot, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, env=lenv, start_new_session=True)
+        proc = subprocess.Popen(
+            boot,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=lenv,
+            start_new_session=True,
+        )
     except OSError as exc:
         raise UmlError(f"cannot start {stamp['linux']}: {exc}") from exc
     timed_out = False
@@ -414,7 +528,7 @@ def run(cmd: list[str], cwd: str | None = None, rw: list[str] | None = None, tim
                 if text.startswith(UP_MARK):
                     up = True
                     t_up = time.monotonic()
-                    log(text[len("canrig-uml: "):] + f" (host-measured boot {t_up - t0:.2f} s)")
+                    log(text[len("canrig-uml: ") :] + f" (host-measured boot {t_up - t0:.2f} s)")
                 elif verbose:
                     out.write(line)
                     out.flush()
@@ -422,7 +536,7 @@ def run(cmd: list[str], cwd: str | None = None, rw: list[str] | None = None, tim
             if text.startswith(DONE_MARK):
                 t_done = time.monotonic()
                 try:
-                    status = int(text[len(DONE_MARK):].split()[0])
+                    status = int(text[len(DONE_MARK) :].split()[0])
                 except ValueError:
                     pass
                 continue
@@ -439,27 +553,34 @@ def run(cmd: list[str], cwd: str | None = None, rw: list[str] | None = None, tim
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
         _killpg(proc)
-    t_end = time.monotonic()
-    sf = rundir / "status"
-    if sf.exists():
-        try:
-            status = int(sf.read_text().split()[0])
-        except (ValueError, IndexError):
-            pass
-    shutil.rmtree(rundir, ignore_errors=True)
+        t_end = time.monotonic()
+        sf = rundir / "status"
+        if sf.exists():
+            try:
+                status = int(sf.read_text().split()[0])
+            except (ValueError, IndexError):
+                pass
+        shutil.rmtree(rundir, ignore_errors=True)
     if timed_out:
         _print_tail(tail)
         raise UmlError(f"guest timed out after {timeout:.0f} s (use --timeout); console tail above")
     if not up:
         _print_tail(tail)
-        raise UmlError(f"the UML guest did not come up (linux exit {proc.returncode}); console tail above. "
-                       f"Re-run with -v for the whole console; remove {cache} to re-download")
+        raise UmlError(
+            f"the UML guest did not come up (linux exit {proc.returncode}); console tail above. "
+            f"Re-run with -v for the whole console; remove {cache} to re-download"
+        )
     if status is None:
         _print_tail(tail)
-        raise UmlError(f"the guest stopped without reporting the command's exit status (linux exit {proc.returncode})")
+        raise UmlError(
+            "the guest stopped without reporting the command's exit status "
+            f"(linux exit {proc.returncode})"
+        )
     assert t_up is not None
-    log(f"boot {t_up - t0:.2f} s, command {((t_done or t_end) - t_up):.2f} s, total {t_end - t0:.2f} s, "
-        f"exit status {status}")
+    log(
+        f"boot {t_up - t0:.2f} s, command {((t_done or t_end) - t_up):.2f} s, "
+        f"total {t_end - t0:.2f} s, exit status {status}"
+    )
     return status
 
 
@@ -483,9 +604,13 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("fetch", help="download, unpack and patch (cached)")
     sub.add_parser("info", help="show the cached kernel and packages")
     r = sub.add_parser("run", help="boot the guest and run a command in it")
-    r.add_argument("-C", "--cwd", help="working directory of the command (default: the current one)")
+    r.add_argument(
+        "-C", "--cwd", help="working directory of the command (default: the current one)"
+    )
     r.add_argument("--rw", action="append", default=[], help="extra host path to mount read-write")
-    r.add_argument("--timeout", type=float, default=float(os.environ.get("CANRIG_UML_TIMEOUT", 900)))
+    r.add_argument(
+        "--timeout", type=float, default=float(os.environ.get("CANRIG_UML_TIMEOUT", 900))
+    )
     r.add_argument("--mem", help="guest memory (default $CANRIG_UML_MEM or 1024M)")
     r.add_argument("-v", "--verbose", action="store_true", help="show the whole guest console")
     r.add_argument("cmd", nargs=argparse.REMAINDER)
