@@ -24,7 +24,7 @@ Series = dict[str, tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]]
 
 
 def read_series(path: Path, timeline: str = "sim_time") -> Series:
-    """Every temporal ``Scalars`` entity of an .rrd: (times in ns, values (rows, k)), time-sorted."""
+    """Every temporal ``Scalars`` entity of an .rrd: (times ns, values (rows, k)), time-sorted."""
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for chunk in RrdReader(path).stream():
         if chunk.is_static:
