@@ -230,8 +230,11 @@ def not_reproduced_md(runs: Mapping[RunKey, Run], config: ReportConfig) -> str:
         f" reference acceleration's RMS, sqrt(19.2·x0²/(Tur³·D)) with x0 = {x0:g}, Tur = {tur:g} s"
         " (heave = pitch, since x1(0) = x3(0) numerically). The paper's controlled values change"
         " from road to road (Tables 2-4), which its printed equations cannot produce, and its"
-        " duration D is not stated. We report what the equations give rather than tune to the"
-        " tables.\n",
+        " duration D is not stated. For the same reason BLF and QLF give the same continuous"
+        " RMS (both make the body follow ẍ_r from zero initial errors), while the paper ranks"
+        " QLF better. Our uncontrolled values depend on D and on the road realisation (the"
+        " random road's seed), so they match the paper's only roughly. We report what the"
+        " equations give rather than tune to the tables.\n",
         "| window D | reference RMS ẍ_r | "
         + " | ".join(f"ours QLF z̈c / φ̈, {r}" for r in roads)
         + " | "
@@ -258,9 +261,10 @@ def digital_md(runs: Mapping[RunKey, Run], config: ReportConfig) -> str:
     impls = [i for i in config.impls if i != "continuous" and any(k[3] == i for k in runs)]
     w = f"{max(config.windows):g}"
     out = [
-        "A 1 kHz zero-order hold (and, for hil, the DBC's quantisation of sensors and forces"
-        " and the bus) lets the road leak into the body; the ratio is ours (digital) over ours"
-        f" (continuous), RMS z̈c over the {w} s window.\n",
+        "A 1 kHz zero-order hold (and, for hil, the DBC codec's quantisation of sensors and"
+        " forces) lets the road leak into the body; the ratio is ours (digital) over ours"
+        f" (continuous), RMS z̈c over the {w} s window. {_dbc_note()} With"
+        f" delay_ticks = {config.base.delay_ticks} there is no transport delay beyond the hold.\n",
         "| road | controller | continuous | " + " | ".join(f"{i} (ratio)" for i in impls) + " |",
         "|---" * (3 + len(impls)) + "|",
     ]
@@ -276,6 +280,26 @@ def digital_md(runs: Mapping[RunKey, Run], config: ReportConfig) -> str:
                 cells.append(f"{v:.4f} ({v / ref:.3f})")
             out.append(f"| {road} | {LABEL[ctl]} | {ref:.4f} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
+
+
+def _dbc_note() -> str:
+    """The codec's resolutions, from the DBC (they set how far hil departs from zoh)."""
+    from rig.dbc import load_dbc
+
+    try:
+        db = load_dbc()
+        sens = db.get_message_by_name("RIG_Sensors")
+        act = db.get_message_by_name("ECU_Actuator")
+        pos = sens.get_signal_by_name("zc").scale
+        vel = sens.get_signal_by_name("zc_dot").scale
+        force = act.get_signal_by_name("ForceFront").scale
+    except (RigError, KeyError) as exc:
+        return f"(DBC resolutions unavailable: {exc})"
+    return (
+        f"The DBC resolves positions to {pos:g} m (rad), velocities to {vel:g} m/s (rad/s) and"
+        f" forces to {force:g} N (compare the zoh and hil columns); notes/paper.md fact 4 (QLF"
+        " loses about 10 % at 1e-5 m) is about a 100 times coarser position sensor."
+    )
 
 
 # ----------------------------------------------------------------------------- figures
