@@ -1,0 +1,106 @@
+"""``ecu``: the ECU process (``ecu run``), a thin shell around ``ecu.core`` and ``ecu.runtime``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+import numpy as np
+
+from ecu.calibration import ControllerParams
+from ecu.controllers import make_controller
+from ecu.core import RIG_STATUS, SENSORS, EcuCore, cycle_time_s
+from ecu.runtime import DEFAULT_IDLE_EXIT_S, DEFAULT_STALE_S, run_ecu
+from rig.bus.spec import open_bus
+from rig.codec import Codec
+from rig.dbc import load_dbc
+from rig.errors import RigError
+
+CONTROLLERS = ("passive", "blf", "qlf")
+CASES = ("I", "II")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ecu", description="canrig ECU: the device under test")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    run = sub.add_parser("run", help="answer the plant's sensor frames on a bus")
+    run.add_argument("--bus", default="auto", help="bus spec: auto, rigbus[:PATH], socketcan:vcan0")
+    run.add_argument("--dbc", default=None, help="communication matrix (default: dbc/canrig.dbc)")
+    run.add_argument("--controller", choices=CONTROLLERS, default="qlf")
+    run.add_argument("--case", choices=CASES, default="II", help="reference case (eqs 58-59)")
+    run.add_argument("--split", choices=("exact", "paper"), default="exact")
+    run.add_argument("--u-max", type=float, default=ControllerParams().u_max, help="N per actuator")
+    run.add_argument("--record", type=Path, default=None, help="write the ECU record (.npz)")
+    run.add_argument("--stats", type=Path, default=None, help="write the ECU's counters (.json)")
+    run.add_argument("--stale-ms", type=float, default=DEFAULT_STALE_S * 1e3)
+    run.add_argument("--idle-exit", type=float, default=DEFAULT_IDLE_EXIT_S, help="s of silence")
+    run.set_defaults(func=cmd_run)
+    return parser
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    if args.u_max <= 0:
+        raise RigError(f"--u-max must be positive, got {args.u_max}")
+    codec = Codec(load_dbc(args.dbc))
+    params = dataclasses.replace(ControllerParams(), split=args.split, u_max=args.u_max)
+    ctrl = make_controller(args.controller, args.case, params, cycle_time_s(codec, SENSORS))
+    core = EcuCore(ctrl, args.controller, codec)
+    ids = [codec[SENSORS].frame_id, codec[RIG_STATUS].frame_id]
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+    stop = {"sig": 0}
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop["sig"] = signum
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    bus = open_bus(args.bus, fd=True, can_filters=filters)
+    print(f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True)
+    try:
+        end = run_ecu(
+            core, bus, stale_s=args.stale_ms / 1e3, idle_exit_s=args.idle_exit,
+            should_stop=lambda: stop["sig"] != 0,
+        )  # fmt: skip
+    finally:
+        bus.shutdown()
+        if args.record is not None:
+            args.record.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(args.record, **core.record())
+    c = core.counters
+    stats = {
+        "exit": end.reason,
+        "detail": end.detail,
+        "answered": c.sensor_frames,
+        "sensor_rejected": c.sensor_rejected,
+        "failsafe_answers": c.failsafe_answers,
+        "stale_events": c.stale_events,
+        "by_status": c.by_status,
+    }
+    if args.stats is not None:
+        args.stats.write_text(json.dumps(stats, indent=2) + "\n")
+    print(f"ecu: {end.reason} {end.detail}: answered {c.sensor_frames} sensor frames", flush=True)
+    if end.reason == "bus lost":
+        return 1
+    return 128 + stop["sig"] if stop["sig"] else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except RigError as exc:
+        print(f"ecu {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

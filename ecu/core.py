@@ -1,0 +1,149 @@
+"""The ECU's frame logic: sensor frame in, actuator (and status) frames out, no I/O.
+
+The same object runs inside the ``ecu run`` process (fed by the bus) and in-process in
+``rig sim --impl hil`` (fed directly by the plant loop), so both compute bit-identical forces.
+The ECU's clock is the plant's: ``t = Tick * dt`` of the sensor frame it answers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from ecu.controllers import Controller, Diagnostics, Measurement
+from rig.codec import Codec, E2EStatus
+from rig.errors import RigError
+
+SENSORS = "RIG_Sensors"
+ACTUATOR = "ECU_Actuator"
+ECU_STATUS = "ECU_Status"
+RIG_STATUS = "RIG_Status"
+
+#: ECU_Status.Controller / .State values (VAL_ tables of the DBC).
+CONTROLLER_CODES = {"passive": 0, "blf": 1, "qlf": 2}
+STATE_INIT, STATE_RUN, STATE_STALE, STATE_E2E = 0, 1, 2, 3
+#: RIG_Status.State "done": the run is over, the ECU may stop.
+RIG_STATE_INIT, RIG_STATE_DONE = 0, 3
+
+#: Fields of the ECU record: the answered tick, its time and the controller's diagnostics.
+RECORD_FIELDS: tuple[str, ...] = ("tick", "t", *Diagnostics._fields)
+
+#: Order of the 8 measured states in RIG_Sensors (x1..x8 of the paper).
+STATE_SIGNALS = ("zc", "zc_dot", "phi", "phi_dot", "zuf", "zuf_dot", "zur", "zur_dot")
+
+
+def cycle_time_s(codec: Codec, name: str) -> float:
+    """The DBC's GenMsgCycleTime of frame ``name`` in seconds; an error if it has none."""
+    cycle = codec[name].message.cycle_time
+    if not cycle:
+        raise RigError(f"DBC frame {name} has no GenMsgCycleTime: declare its cycle time in ms")
+    return float(cycle) / 1000.0
+
+
+@dataclass
+class EcuCounters:
+    """What the ECU saw: frames by E2E status, fail-safe answers, timeouts."""
+
+    sensor_frames: int = 0
+    sensor_rejected: int = 0
+    failsafe_answers: int = 0
+    stale_events: int = 0
+    by_status: dict[str, int] = field(default_factory=dict)
+
+
+class EcuCore:
+    """Answers every sensor frame: E2E check, controller step, actuator frame (+ status)."""
+
+    def __init__(self, controller: Controller, kind: str, codec: Codec) -> None:
+        self.controller = controller
+        self.kind = kind
+        self.codec = codec
+        self.dt = cycle_time_s(codec, SENSORS)
+        self.status_every = max(1, round(cycle_time_s(codec, ECU_STATUS) / self.dt))
+        self._sensors = codec[SENSORS]
+        self._actuator = codec[ACTUATOR]
+        self._status = codec[ECU_STATUS]
+        self.sensor_id = self._sensors.frame_id
+        self.state = STATE_INIT
+        self.done = False
+        self.counters = EcuCounters()
+        #: One row per answered tick: (tick, t, *Diagnostics) - the ECU record.
+        self.rows: list[tuple[float, ...]] = []
+
+    def on_message(self, msg: can.Message) -> list[can.Message]:
+        """The frames to send in reply to ``msg`` (empty for frames the ECU ignores)."""
+        fid = msg.arbitration_id
+        if fid == self._sensors.frame_id and not msg.is_extended_id:
+            return self._on_sensors(msg)
+        if fid == self.codec[RIG_STATUS].frame_id and not msg.is_extended_id:
+            status, values = self.codec[RIG_STATUS].decode(msg.data)
+            if status.accepted:
+                state = int(values["State"])
+                if state == RIG_STATE_DONE:
+                    self.done = True
+                elif state == RIG_STATE_INIT:
+                    return [self.status_message()]  # handshake: "an ECU is listening"
+        return []
+
+    def _on_sensors(self, msg: can.Message) -> list[can.Message]:
+        status, values = self._sensors.decode(msg.data)
+        c = self.counters
+        c.by_status[status.name] = c.by_status.get(status.name, 0) + 1
+        if not status.accepted:
+            # A corrupted or out-of-sequence measurement is not acted on: command zero force.
+            c.sensor_rejected += 1
+            c.failsafe_answers += 1
+            self.state = STATE_E2E
+            if status in (E2EStatus.WRONG_LENGTH, E2EStatus.CRC_ERROR):
+                return []  # no trustworthy Tick to answer
+            return [self.actuator_message(int(values["Tick"]), 0.0, 0.0)]
+        c.sensor_frames += 1
+        self.state = STATE_RUN
+        tick = int(values["Tick"])
+        y = Measurement(*(values[name] for name in STATE_SIGNALS))
+        t = tick * self.dt
+        cmd = self.controller.step(y, t)
+        self.rows.append((tick, t, *self.controller.diag))
+        out = [self.actuator_message(tick, cmd.uf, cmd.ur)]
+        if tick % self.status_every == 0:
+            out.append(self.status_message())
+        return out
+
+    def actuator_message(self, tick: int, uf: float, ur: float) -> can.Message:
+        return self._actuator.message_for(
+            {"TickEcho": tick & 0xFFFF, "ForceFront": uf, "ForceRear": ur}
+        )
+
+    def stale(self) -> list[can.Message]:
+        """No sensor frame for too long: go to fail-safe and command zero force once."""
+        if self.state == STATE_STALE:
+            return []
+        self.state = STATE_STALE
+        self.counters.stale_events += 1
+        # Echo the last answered tick, never a future one: in lockstep a stalled plant takes
+        # this as a late answer (zero held) and the real answer to its next tick still wins.
+        last = int(self.rows[-1][0]) if self.rows else 0
+        return [self.actuator_message(last, 0.0, 0.0), self.status_message()]
+
+    def record(self) -> dict[str, np.ndarray]:
+        """The ECU record: one float array per ``RECORD_FIELDS`` name, one entry per answer."""
+        table = np.array(self.rows, dtype=float).reshape(len(self.rows), len(RECORD_FIELDS))
+        return {name: np.ascontiguousarray(table[:, i]) for i, name in enumerate(RECORD_FIELDS)}
+
+    def status_message(self) -> can.Message:
+        d = self.controller.diag
+        return self._status.message_for(
+            {
+                "Controller": CONTROLLER_CODES[self.kind],
+                "State": self.state,
+                "SensorErrors": self.counters.sensor_rejected,
+                "Theta1Hat": d.theta1_hat,
+                "Theta2Hat": d.theta2_hat,
+                "e1": d.e1,
+                "e2": d.e2,
+                "e3": d.e3,
+                "e4": d.e4,
+            }
+        )

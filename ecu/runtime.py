@@ -1,0 +1,68 @@
+"""The ECU process loop: react to frames from the bus, answer through ``EcuCore``.
+
+The ECU owns no clock of its own: it answers each sensor frame at once. It only watches the
+wall clock to notice a silent plant: after ``stale_s`` it commands zero force (fail-safe), and
+after ``idle_exit_s`` it ends, so stopping the plant ends the ECU.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from ecu.core import EcuCore
+
+#: Wall-clock silence of the sensor stream before the ECU commands zero force.
+DEFAULT_STALE_S = 0.02
+#: Wall-clock silence after which the ECU decides the plant has gone and exits.
+DEFAULT_IDLE_EXIT_S = 3.0
+
+
+@dataclass
+class EcuExit:
+    """Why the ECU loop ended."""
+
+    reason: str  # "done" | "plant silent" | "stopped" | "bus lost"
+    detail: str = ""
+
+
+def run_ecu(
+    core: EcuCore,
+    bus: can.BusABC,
+    *,
+    stale_s: float = DEFAULT_STALE_S,
+    idle_exit_s: float = DEFAULT_IDLE_EXIT_S,
+    should_stop: Callable[[], bool] = lambda: False,
+) -> EcuExit:
+    """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``."""
+    sensor_id = core.sensor_id
+    send, recv, on_message, mono = bus.send, bus.recv, core.on_message, time.monotonic
+    last_sensor: float | None = None
+    try:
+        while True:
+            if should_stop():
+                return EcuExit("stopped")
+            msg = recv(timeout=stale_s)
+            now = mono()
+            if msg is None:
+                if last_sensor is not None:
+                    silent = now - last_sensor
+                    if silent >= idle_exit_s:
+                        for out in core.stale():
+                            send(out)
+                        return EcuExit("plant silent", f"no sensor frame for {silent:.1f} s")
+                    if silent >= stale_s:
+                        for out in core.stale():
+                            send(out)
+                continue
+            if msg.arbitration_id == sensor_id:
+                last_sensor = now
+            for out in on_message(msg):
+                send(out)
+            if core.done:
+                return EcuExit("done")
+    except can.CanError as exc:
+        return EcuExit("bus lost", str(exc))

@@ -1,0 +1,61 @@
+"""Command-line options shared by ``rig sim``, ``rig plant`` and ``rig launch``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from rig.scenario import CASES, CONTROLLERS, IMPLS, ROADS, SPLITS, Scenario
+
+#: CLI option -> Scenario field.
+SCENARIO_FIELDS = ("road", "case", "controller", "duration", "impl", "delay_ticks", "substeps", "split")
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def int_at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser, *, impl: bool = True) -> None:
+    """The options that pick a scenario; unset ones keep the scenario file's/defaults."""
+    g = p.add_argument_group("scenario")
+    g.add_argument("--road", choices=ROADS, help="road input (sec 4; default bump)")
+    g.add_argument("--case", choices=CASES, help="initial state case (default II)")
+    g.add_argument("--controller", choices=CONTROLLERS, help="control law (default qlf)")
+    g.add_argument("--duration", type=positive_float, help="simulated seconds (default 5)")
+    if impl:
+        g.add_argument("--impl", choices=IMPLS, help="continuous | zoh (default) | hil")
+    g.add_argument("--delay-ticks", type=int_at_least(0), help="transport delay, ticks")
+    g.add_argument("--substeps", type=int_at_least(1), help="RK4 substeps per 1 ms tick")
+    g.add_argument("--split", choices=SPLITS, help="wheel force split: exact (default) | paper")
+    g.add_argument("--seed", type=int_at_least(0), help="random road seed")
+    g.add_argument("--scenario", metavar="FILE.toml", help="scenario file; options override it")
+
+
+def scenario_from_args(args: argparse.Namespace, **fixed: Any) -> Scenario:
+    """The scenario file (if any), then every option given on the command line, then ``fixed``."""
+    base = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
+    changes = {f: getattr(args, f) for f in SCENARIO_FIELDS if getattr(args, f, None) is not None}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    changes.update(fixed)
+    return base.replace(**changes)

@@ -1,0 +1,84 @@
+"""``rig plant``: the plant emulator process; owns simulated time, talks only through frames."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from rig.cli._args import add_scenario_arguments, int_at_least, scenario_from_args
+from rig.errors import RigError
+from rig.loop import DEFAULT_TIMEOUT_TICKS, MODES, PlantLoop
+from rig.scenario import Scenario
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "plant",
+        help="run the plant emulator process on a bus (lockstep or real time)",
+        description=__doc__,
+    )
+    add_scenario_arguments(p, impl=False)
+    p.add_argument("--scenario-json", type=Path, help="a run summary's scenario (exact rerun)")
+    p.add_argument("--bus", default="auto", help="bus spec: auto, rigbus[:PATH], socketcan:vcan0")
+    p.add_argument("--dbc", default=None, help="communication matrix (default dbc/canrig.dbc)")
+    p.add_argument("--mode", choices=MODES, default="lockstep")
+    p.add_argument(
+        "--timeout-ticks", type=int_at_least(1), default=DEFAULT_TIMEOUT_TICKS,
+        help="ticks without a fresh actuator frame before fail-safe zero force",
+    )  # fmt: skip
+    p.add_argument("--wait-ecu", type=float, default=10.0, help="s to wait for an ECU (0: none)")
+    p.add_argument("--out", type=Path, default=None, help="folder for plant_record.npz, plant.json")
+    p.set_defaults(func=run)
+
+
+def load_scenario(args: argparse.Namespace) -> Scenario:
+    if args.scenario_json is None:
+        return scenario_from_args(args, impl="hil")
+    try:
+        data = json.loads(args.scenario_json.read_text())
+    except (OSError, ValueError) as exc:
+        raise RigError(f"cannot read scenario {args.scenario_json}: {exc}") from None
+    return Scenario.from_dict(data.get("scenario", data)).replace(impl="hil")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.bus.spec import open_bus
+    from rig.codec import Codec
+    from rig.dbc import load_dbc
+    from rig.runner import handshake, run_plant
+
+    scenario = load_scenario(args)
+    loop = PlantLoop(scenario, Codec(load_dbc(args.dbc)), mode=args.mode,
+                     timeout_ticks=args.timeout_ticks)  # fmt: skip
+    stop = {"sig": 0}
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop["sig"] = signum
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    bus = open_bus(args.bus, fd=True)
+    print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "
+          f"{args.mode} on {args.bus}", flush=True)  # fmt: skip
+    try:
+        if args.wait_ecu > 0:
+            handshake(loop, bus, args.wait_ecu)
+        report = run_plant(loop, bus, should_stop=lambda: stop["sig"] != 0)
+    finally:
+        bus.shutdown()
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        np.savez(args.out / "plant_record.npz", **loop.record())
+        doc = {"scenario": scenario.to_dict(), "timing": report.to_dict(loop)}
+        (args.out / "plant.json").write_text(json.dumps(doc, indent=2) + "\n")
+    t = report.to_dict(loop)
+    print(f"plant: {t['ticks_run']}/{t['ticks_planned']} ticks in {t['wall_s']:.2f} s, "
+          f"stale {t['stale_ticks']}, fail-safe events {t['failsafe_events']}, "
+          f"late {t['late_ticks']}", flush=True)  # fmt: skip
+    return 128 + stop["sig"] if stop["sig"] else 0

@@ -1,0 +1,203 @@
+"""The plant's tick loop, shared by ``rig sim --impl hil`` and the ``rig plant`` process.
+
+One tick k (architecture.md, "Plant tick semantics"):
+``begin_tick(k)`` samples x_k and returns the frames to send (RIG_Sensors, RIG_Status every
+10 ms); the caller delivers them and hands every frame it receives to ``offer(msg, k)`` until
+``offer`` reports the fresh answer to tick k or the caller's deadline passes (lockstep: the
+answer; real time: the wall clock); ``finish_tick(k, fresh)`` applies the latest valid command
+(zero-order hold, fail-safe zero after ``timeout_ticks`` without a fresh one), runs the actuator
+model, integrates and records. The offline ``hil`` run wires an in-process ``ecu.core.EcuCore``
+to the same loop, so a lockstep run over any bus reproduces it bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can
+
+from ecu.controllers import make_controller
+from ecu.core import ACTUATOR, RIG_STATUS, SENSORS, STATE_SIGNALS, EcuCore, cycle_time_s
+from rig.actuators import ActuatorModel
+from rig.codec import Codec
+from rig.dbc import load_dbc
+from rig.errors import RigError
+from rig.plant import Plant
+from rig.roads import make_road
+from rig.scenario import CASES, Scenario
+from rig.summary import PLANT_FIELDS, Record, record_from_rows
+
+#: Default fail-safe timeout: ticks without a fresh valid actuator frame before zero force.
+DEFAULT_TIMEOUT_TICKS = 5
+#: RIG_Status.State values (VAL_ table of the DBC).
+RIG_INIT, RIG_RUN, RIG_FAILSAFE, RIG_DONE = 0, 1, 2, 3
+MODES = ("lockstep", "realtime")
+
+
+@dataclass
+class HealthCounters:
+    """The plant's view of the actuator stream, like a HIL target's fault counters."""
+
+    fresh_ticks: int = 0
+    stale_ticks: int = 0  # ticks applied without a fresh answer (ZOH or fail-safe)
+    failsafe_events: int = 0  # entries into fail-safe (zero force)
+    failsafe_ticks: int = 0
+    first_failsafe_tick: int = -1
+    actuator_errors: int = 0  # actuator frames rejected by E2E / length checks
+    late_answers: int = 0  # valid actuator frames answering an older tick
+    late_ticks: int = 0  # real time: ticks started late (set by the runner)
+
+
+class PlantLoop:
+    """Plant + actuator model + frame handling of one run; pure apart from the codec state."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        codec: Codec,
+        *,
+        mode: str = "lockstep",
+        timeout_ticks: int = DEFAULT_TIMEOUT_TICKS,
+    ) -> None:
+        if mode not in MODES:
+            raise RigError(f"mode {mode!r} is not valid: use lockstep or realtime")
+        if timeout_ticks < 1:
+            raise RigError(f"timeout_ticks must be >= 1, got {timeout_ticks}")
+        dbc_dt = cycle_time_s(codec, SENSORS)
+        if abs(dbc_dt - scenario.dt) > 1e-12:
+            raise RigError(
+                f"scenario dt {scenario.dt} s differs from the DBC's RIG_Sensors cycle time "
+                f"{dbc_dt} s: the plant tick is the sensor frame period"
+            )
+        self.scenario = scenario
+        self.codec = codec
+        self.mode = mode
+        self.timeout_ticks = timeout_ticks
+        self.n_ticks = scenario.n_ticks
+        self.dt = scenario.dt
+        self.plant = Plant(
+            scenario.vehicle, make_road(scenario), scenario.dt, scenario.substeps,
+            scenario.initial_state(),
+        )  # fmt: skip
+        self.actuator = ActuatorModel(scenario.actuator, scenario.dt, scenario.delay_ticks)
+        self._sensors = codec[SENSORS]
+        self._actuator_rx = codec[ACTUATOR]
+        self._status = codec[RIG_STATUS]
+        self.status_every = max(1, round(cycle_time_s(codec, RIG_STATUS) / self.dt))
+        self.health = HealthCounters()
+        self.command = (0.0, 0.0)  # latest valid actuator command (N), held between frames
+        self.failsafe = False
+        self._since_fresh = 0
+        self.rows: list[tuple[float, ...]] = []
+        self._road_code = {"flat": 0, "bump": 1, "random": 2, "periodic": 3}[scenario.road]
+        self._case_code = CASES.index(scenario.case) + 1
+
+    @property
+    def degraded(self) -> bool:
+        """True while the last tick(s) had no fresh answer (ZOH or fail-safe)."""
+        return self._since_fresh > 0
+
+    # ------------------------------------------------------------------ frames
+    def begin_tick(self, k: int) -> list[can.Message]:
+        """The frames of tick k: the sampled state (and the status every 10 ms)."""
+        x = self.plant.state
+        values = dict(zip(STATE_SIGNALS, x, strict=True))
+        values["Tick"] = k
+        out = [self._sensors.message_for(values)]
+        if k % self.status_every == 0:
+            out.append(self.status_message(k, RIG_FAILSAFE if self.failsafe else RIG_RUN))
+        return out
+
+    def status_message(self, k: int, state: int) -> can.Message:
+        h = self.health
+        return self._status.message_for(
+            {
+                "Road": self._road_code,
+                "Case": self._case_code,
+                "Mode": MODES.index(self.mode),
+                "State": state,
+                "SimTime": k * self.dt,
+                "FailsafeEvents": h.failsafe_events,
+                "LateTicks": h.late_ticks,
+                "StaleActuator": h.stale_ticks,
+                "ActuatorErrors": h.actuator_errors,
+            }
+        )
+
+    def end_messages(self) -> list[can.Message]:
+        """Sent once after the last tick: RIG_Status with State = done (the ECU may stop)."""
+        return [self.status_message(self.n_ticks, RIG_DONE)]
+
+    def offer(self, msg: can.Message, k: int) -> bool:
+        """Take a received frame; True if it is a valid actuator frame answering tick k."""
+        rx = self._actuator_rx
+        if msg.arbitration_id != rx.frame_id or msg.is_extended_id:
+            return False  # other traffic on the bus does not concern the plant
+        status, values = rx.decode(msg.data)
+        if not status.accepted:
+            self.health.actuator_errors += 1
+            return False
+        self.command = (values["ForceFront"], values["ForceRear"])
+        if int(values["TickEcho"]) == k & 0xFFFF:
+            return True
+        self.health.late_answers += 1
+        return False
+
+    # ------------------------------------------------------------------ physics
+    def finish_tick(self, k: int, fresh: bool) -> None:
+        """Apply the held command (or fail-safe zero), integrate tick k, record it."""
+        h = self.health
+        if fresh:
+            h.fresh_ticks += 1
+            self._since_fresh = 0
+            self.failsafe = False  # valid frames are back: resume
+        else:
+            h.stale_ticks += 1
+            self._since_fresh += 1
+            if self._since_fresh >= self.timeout_ticks and not self.failsafe:
+                self.failsafe = True
+                h.failsafe_events += 1
+                if h.first_failsafe_tick < 0:
+                    h.first_failsafe_tick = k
+        cmd_f, cmd_r = self.command
+        uf, ur, _ = self.actuator.step(cmd_f, cmd_r)
+        if self.failsafe:
+            h.failsafe_ticks += 1
+            uf = ur = 0.0  # passive: the actuator's own safe state, no transport delay
+        x = self.plant.state
+        d = self.plant.step(uf, ur)
+        self.rows.append(
+            (k * self.dt, *x, d.zc_acc, d.phi_acc, d.zr_f, d.zr_r, d.travel_f, d.travel_r)
+            + (d.tire_force_f, d.tire_force_r, d.load_ratio_f, d.load_ratio_r)
+            + (cmd_f, cmd_r, uf, ur, 1.0 if fresh else 0.0)
+        )
+
+    def record(self) -> dict[str, object]:
+        """The plant record (architecture.md) of the ticks run so far."""
+        return record_from_rows(PLANT_FIELDS, self.rows)  # type: ignore[return-value]
+
+
+def make_ecu_core(scenario: Scenario, codec: Codec) -> EcuCore:
+    """The ECU of a scenario, as ``ecu run`` builds it from its command line."""
+    from rig.sim import controller_params
+
+    ctrl = make_controller(
+        scenario.controller, scenario.case, controller_params(scenario), cycle_time_s(codec, SENSORS)
+    )
+    return EcuCore(ctrl, scenario.controller, codec)
+
+
+def simulate_offline_hil(scenario: Scenario) -> tuple[Record, Record]:
+    """``--impl hil``: plant loop and ECU core through the real DBC codec, in one process."""
+    db = load_dbc()
+    loop = PlantLoop(scenario, Codec(db))
+    ecu = make_ecu_core(scenario, Codec(db))
+    for k in range(loop.n_ticks):
+        fresh = False
+        for msg in loop.begin_tick(k):
+            for answer in ecu.on_message(msg):
+                fresh = loop.offer(answer, k) or fresh
+        loop.finish_tick(k, fresh)
+    for msg in loop.end_messages():
+        ecu.on_message(msg)
+    return loop.record(), ecu.record()  # type: ignore[return-value]

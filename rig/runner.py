@@ -1,0 +1,198 @@
+"""The plant process's driver: the tick loop over a real bus, in lockstep or on the wall clock.
+
+Both modes run the same code; they differ only in when a tick starts (lockstep: at once;
+real time: at its absolute deadline ``t0 + k*dt``) and how long it waits for the ECU's answer
+(lockstep: until it arrives, with a long wall-clock timeout; real time: a budget within the
+tick). Real time here cannot be hard (the host stalls these vCPUs for up to ~230 ms, see
+machine.md), so lateness, overruns and stale actuator frames are counted and reported.
+"""
+
+from __future__ import annotations
+
+import time
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from rig.errors import RigError
+from rig.loop import PlantLoop
+
+#: Lockstep: wall-clock wait for the answer to a tick before counting it stale. Longer than the
+#: host's worst stall seen here (~230 ms) so a healthy lockstep run never times out.
+LOCKSTEP_ANSWER_TIMEOUT_S = 1.0
+#: Lockstep after a missed answer: poll briefly, so a dead ECU costs little wall time.
+DEGRADED_WAIT_S = 0.002
+#: Real time: part of the tick the plant waits for the answer before holding the last one.
+REALTIME_ANSWER_BUDGET = 0.8
+#: Real time: a tick that starts this long after its deadline counts as late (10 % of 1 ms).
+LATE_THRESHOLD_S = 100e-6
+#: Sleep until this long before a deadline, then spin (machine.md: best paced loop).
+SPIN_S = 200e-6
+#: Handshake: RIG_Status(init) period while waiting for an ECU.
+HANDSHAKE_PERIOD_S = 0.01
+
+
+@dataclass
+class TimingReport:
+    """The ``"timing"`` section of the run summary (µs figures, counts)."""
+
+    mode: str
+    ticks_planned: int
+    ticks_run: int = 0
+    wall_s: float = 0.0
+    late_ticks: int = 0
+    overruns: int = 0
+    stale_ticks: int = 0
+    interrupted: bool = False
+    lateness_us: array[float] = field(default_factory=lambda: array("d"))
+    latency_us: array[float] = field(default_factory=lambda: array("d"))
+
+    def to_dict(self, loop: PlantLoop) -> dict[str, Any]:
+        h = loop.health
+        out: dict[str, Any] = {
+            "mode": self.mode,
+            "ticks_planned": self.ticks_planned,
+            "ticks_run": self.ticks_run,
+            "wall_s": round(self.wall_s, 6),
+            "ticks_per_s": round(self.ticks_run / self.wall_s, 1) if self.wall_s > 0 else None,
+            "realtime_factor": (
+                round(self.ticks_run * loop.dt / self.wall_s, 4) if self.wall_s > 0 else None
+            ),
+            "late_ticks": self.late_ticks,
+            "late_fraction": self.late_ticks / self.ticks_run if self.ticks_run else 0.0,
+            "late_threshold_us": LATE_THRESHOLD_S * 1e6,
+            "overruns": self.overruns,
+            "stale_ticks": h.stale_ticks,
+            "fresh_ticks": h.fresh_ticks,
+            "late_answers": h.late_answers,
+            "actuator_errors": h.actuator_errors,
+            "failsafe_events": h.failsafe_events,
+            "failsafe_ticks": h.failsafe_ticks,
+            "first_failsafe_tick": h.first_failsafe_tick,
+            "first_failsafe_time_s": (
+                round(h.first_failsafe_tick * loop.dt, 6) if h.first_failsafe_tick >= 0 else None
+            ),
+            "timeout_ticks": loop.timeout_ticks,
+            "interrupted": self.interrupted,
+        }
+        out["lateness_us"] = _percentiles(self.lateness_us) if self.mode == "realtime" else None
+        out["latency_us"] = _percentiles(self.latency_us)
+        return out
+
+
+def _percentiles(values: array[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    a = np.frombuffer(values, dtype=float)
+    p50, p99, p999 = np.percentile(a, [50, 99, 99.9])
+    return {
+        "n": int(a.size),
+        "p50": round(float(p50), 2),
+        "p99": round(float(p99), 2),
+        "p99.9": round(float(p999), 2),
+        "max": round(float(a.max()), 2),
+        "mean": round(float(a.mean()), 2),
+    }
+
+
+def wait_until(deadline: float) -> None:
+    """Sleep until ~200 µs before ``deadline`` (perf_counter), then spin."""
+    rest = deadline - time.perf_counter() - SPIN_S
+    if rest > 0:
+        time.sleep(rest)
+    while time.perf_counter() < deadline:
+        pass
+
+
+def handshake(loop: PlantLoop, bus: can.BusABC, timeout_s: float) -> None:
+    """Send RIG_Status(init) until an ECU answers with a valid ECU_Status (or time out)."""
+    from ecu.core import ECU_STATUS
+
+    ecu_status = loop.codec[ECU_STATUS]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        bus.send(loop.status_message(0, 0))
+        until = time.monotonic() + HANDSHAKE_PERIOD_S
+        while (remaining := until - time.monotonic()) > 0:
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                break
+            if msg.arbitration_id == ecu_status.frame_id and not msg.is_extended_id:
+                status, _ = ecu_status.decode(msg.data)
+                if status.accepted or status.name in ("REPEATED", "WRONG_SEQUENCE", "LOST"):
+                    ecu_status.reset_rx()
+                    return
+        if time.monotonic() > deadline:
+            raise RigError(
+                f"no ECU answered on the bus within {timeout_s:.0f} s: start `ecu run` with the"
+                " same --bus, or pass --wait-ecu 0 to run without waiting"
+            )
+
+
+def run_plant(
+    loop: PlantLoop,
+    bus: can.BusABC,
+    *,
+    should_stop: Callable[[], bool] = lambda: False,
+    on_tick: Callable[[int], None] | None = None,
+) -> TimingReport:
+    """Run every tick of ``loop`` over ``bus``; returns the timing report."""
+    n, dt = loop.n_ticks, loop.dt
+    realtime = loop.mode == "realtime"
+    rep = TimingReport(mode=loop.mode, ticks_planned=n)
+    lateness, latency = rep.lateness_us, rep.latency_us
+    send, recv, offer, perf = bus.send, bus.recv, loop.offer, time.perf_counter
+    budget = REALTIME_ANSWER_BUDGET * dt
+    start = perf()
+    t0 = start + 0.002  # first deadline: a little ahead, so tick 0 is not late by set-up
+    k = 0
+    try:
+        for k in range(n):
+            if should_stop():
+                rep.interrupted = True
+                break
+            if realtime:
+                deadline = t0 + k * dt
+                wait_until(deadline)
+                now = perf()
+                late = now - deadline
+                lateness.append(late * 1e6)
+                if late > LATE_THRESHOLD_S:
+                    rep.late_ticks += 1
+                    loop.health.late_ticks = rep.late_ticks
+                    if late >= dt:
+                        rep.overruns += 1
+                answer_by = max(deadline + budget, now + 50e-6)
+            else:
+                now = perf()
+                wait = LOCKSTEP_ANSWER_TIMEOUT_S if not loop.degraded else DEGRADED_WAIT_S
+                answer_by = now + wait
+            for msg in loop.begin_tick(k):
+                send(msg)
+            sent = perf()
+            fresh = False
+            while (remaining := answer_by - perf()) > 0:
+                msg = recv(timeout=remaining)
+                if msg is None:
+                    break
+                if offer(msg, k):
+                    fresh = True
+                    latency.append((perf() - sent) * 1e6)
+                    break
+            loop.finish_tick(k, fresh)
+            if on_tick is not None:
+                on_tick(k)
+        else:
+            k = n
+        for msg in loop.end_messages():
+            send(msg)
+    except can.CanError as exc:
+        raise RigError(f"bus failed at tick {k}: {exc}") from exc
+    rep.ticks_run = len(loop.rows)
+    rep.wall_s = perf() - start
+    rep.stale_ticks = loop.health.stale_ticks
+    return rep
