@@ -206,3 +206,86 @@ def test_simulated_run(tmp_path: Path) -> None:
     assert np.sqrt(np.mean(acc**2)) == pytest.approx(metrics["rms_zc_acc"], rel=1e-12)
     e1 = logged["/ecu/error/e1"][1][:, 0]
     assert np.max(np.abs(e1)) == pytest.approx(metrics["peak_e1"], rel=1e-12)
+
+
+# -- the python-can .rrd writer -------------------------------------------------------------------
+
+
+def _sensor_frames(n: int, t0: float) -> list:
+    from rig.codec import Codec
+    from rig.dbc import load_dbc
+
+    fc = Codec(load_dbc())["RIG_Sensors"]
+    frames = []
+    for k in range(n):
+        values = dict.fromkeys(
+            ("zc_dot", "phi", "phi_dot", "zuf", "zuf_dot", "zur", "zur_dot"), 0.0
+        )
+        msg = fc.message_for({"Tick": k, "zc": 1e-4 * k, **values})
+        msg.timestamp = t0 + k * 1e-3
+        frames.append(msg)
+    return frames
+
+
+def test_rrd_writer_through_can_logger(tmp_path: Path) -> None:
+    import can
+
+    from rig.rrd_writer import RrdWriter
+
+    path = tmp_path / "capture.rrd"
+    writer = can.Logger(path, batch=64)  # the dispatch `python -m can.logger -f x.rrd` uses
+    assert isinstance(writer, RrdWriter)
+    frames = _sensor_frames(300, 1.7e9)
+    with writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+        writer.on_message_received(can.Message(arbitration_id=0x123, data=b"\x01", timestamp=1.7e9))
+        writer.on_message_received(
+            can.Message(arbitration_id=0x100, data=b"\x00" * 8, is_fd=True, timestamp=1.7e9 + 1)
+        )
+    logged = read_series(path, timeline="can_time")
+    t, zc = logged["/bus/RIG_Sensors/zc"]
+    assert len(zc) == 300
+    np.testing.assert_allclose(zc[:, 0], 1e-4 * np.arange(300), atol=1e-7)  # DBC scale 1e-7
+    np.testing.assert_array_equal(logged["/bus/RIG_Sensors/Tick"][1][:, 0], np.arange(300))
+    np.testing.assert_array_equal(t, np.round((1.7e9 + np.arange(300) * 1e-3) * 1e9))
+    counts = logged["/bus/frames/RIG_Sensors"][1][:, 0]
+    assert counts[-1] == 301  # 300 good frames + 1 of the wrong length
+    assert logged["/bus/decode_errors/RIG_Sensors"][1][-1, 0] == 1
+    assert logged["/bus/frames/0x123"][1][-1, 0] == 1
+
+
+def test_rrd_writer_honours_canrig_dbc(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import can
+
+    from rig.errors import RigError
+
+    monkeypatch.setenv("CANRIG_DBC", str(tmp_path / "missing.dbc"))
+    with pytest.raises(RigError, match="missing.dbc"):
+        can.Logger(tmp_path / "x.rrd")
+
+
+def test_python_m_can_logger_writes_an_rrd(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "cli.rrd"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "rrdtest", "-f", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while not path.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert path.is_file(), out.decode(errors="replace")
+    assert RrdReader(path).recordings()[0].application_id == APPLICATION_ID
+    assert "/bus/RIG_Sensors/zc" in static_entities(path)  # signal names logged up front
