@@ -434,14 +434,33 @@ def figures(out: Path, runs: Mapping[RunKey, Run], config: ReportConfig) -> list
         made.append((name, f"{kind}, Case {case}, {road} road; like Fig. {fig_no}"))
     for road in config.roads:
         name = f"digital_caseII_{road}.png"
-        series = [
-            (f"{LABEL[c]} {i}", runs[("II", road, c, i)], COLOR[c], ls)
-            for c in ("blf", "qlf")
-            for i, ls in zip(impls, ("-", "--", ":"), strict=False)
-        ]
-        _lines(out / name, f"Case II, {road} road: continuous vs digital ECU", BODY, series)
-        made.append((name, f"continuous vs digital ECU (zoh, hil), Case II, {road} road"))
+        digital_figure(out / name, runs, road, impls)
+        made.append((name, f"continuous vs digital ECU ({', '.join(impls)}), Case II, {road}"))
     return made
+
+
+def digital_figure(path: Path, runs: Mapping[RunKey, Run], road: str, impls: Sequence[str]) -> Path:
+    """Body accelerations per impl, and what the digital impls add to the continuous ones."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(12.0, 5.4), sharex=True)
+    for col, (name, unit) in enumerate((("zc_acc", "z̈c [m/s²]"), ("phi_acc", "φ̈ [rad/s²]"))):
+        for ctl in ("blf", "qlf"):
+            cont = runs[("II", road, ctl, "continuous")].plant
+            for impl, ls in zip(impls, ("-", "--", ":"), strict=False):
+                rec = runs[("II", road, ctl, impl)].plant
+                kw = {"color": COLOR[ctl], "ls": ls, "lw": 0.8, "label": f"{LABEL[ctl]} {impl}"}
+                axes[0, col].plot(rec["t"], rec[name], **kw)
+                if impl != "continuous":
+                    axes[1, col].plot(rec["t"], rec[name] - cont[name], **kw)
+        axes[0, col].set_ylabel(unit)
+        axes[1, col].set_ylabel(f"{unit.split()[0]} minus continuous")
+        axes[1, col].set_xlabel("t [s]")
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 0].legend(fontsize=7)
+    fig.suptitle(f"Case II, {road} road: continuous vs digital ECU")
+    return _save(fig, path)
 
 
 # ----------------------------------------------------------------------------- the report
