@@ -520,7 +520,7 @@ def results_json(runs: Mapping[RunKey, Run], failed: Mapping[str, str]) -> str:
             {
                 "case": k[0], "road": k[1], "controller": k[2], "impl": k[3],
                 "scenario": r.scenario.to_dict(), "metrics": r.metrics,
-                "rms_windows": r.windows, "seconds": r.seconds,
+                "rms_windows": r.windows,
             }
             for k, r in runs.items()
         ],
