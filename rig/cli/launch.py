@@ -1,0 +1,147 @@
+"""``rig launch``: bus, plant and ECU as separate processes; one run folder per scenario.
+
+A matrix mode (``--all``, or several ``--scenario`` files) runs each scenario in turn and
+writes a comparison table. The exit status is 0 only if every run was healthy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from rig.cli._args import add_scenario_arguments, int_at_least, scenario_from_args
+from rig.errors import RigError
+from rig.loop import DEFAULT_TIMEOUT_TICKS, MODES
+from rig.scenario import Scenario
+
+#: The paper's matrix (sec 4): roads x cases x controllers.
+MATRIX_ROADS = ("bump", "random", "periodic")
+MATRIX_CASES = ("I", "II")
+MATRIX_CONTROLLERS = ("passive", "blf", "qlf")
+#: Columns of the comparison table: metric, header, format.
+TABLE = (
+    ("rms_zc_acc", "RMS z̈c m/s²", "{:.5f}"),
+    ("rms_phi_acc", "RMS φ̈ rad/s²", "{:.5f}"),
+    ("peak_travel_front", "travel f m", "{:.4f}"),
+    ("peak_travel_rear", "travel r m", "{:.4f}"),
+    ("peak_load_ratio_front", "load f", "{:.3f}"),
+    ("peak_load_ratio_rear", "load r", "{:.3f}"),
+    ("peak_force_front", "|uf| N", "{:.0f}"),
+    ("peak_force_rear", "|ur| N", "{:.0f}"),
+    ("constraints_ok", "constraints", "{}"),
+)
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "launch", help="run a HIL scenario: bus, plant and ECU processes", description=__doc__
+    )
+    add_scenario_arguments(p, impl=False)
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) | realtime")
+    p.add_argument("--bus", default="auto", help="auto (default), rigbus[:PATH], socketcan:vcan0")
+    p.add_argument("--dbc", default=None, help="communication matrix (default dbc/canrig.dbc)")
+    p.add_argument("--timeout-ticks", type=int_at_least(1), default=DEFAULT_TIMEOUT_TICKS,
+                   help="plant fail-safe timeout in ticks (default 5)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<name>)")
+    p.add_argument("--no-capture", action="store_true", help="no candump capture.log")
+    p.add_argument("--all", action="store_true", help="the paper's roads x cases x controllers")
+    p.add_argument("--matrix", nargs="+", metavar="FILE.toml", help="run these scenario files")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary JSON")
+    p.set_defaults(func=run)
+
+
+def _default_folder(name: str) -> Path:
+    return Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{name}"
+
+
+def _name(s: Scenario) -> str:
+    return f"{s.road}-{s.case}-{s.controller}"
+
+
+def format_run(summary: dict[str, Any]) -> str:
+    """The human summary of one run: metrics, timing, bus, health."""
+    from rig.cli.sim import format_table
+
+    lines = [format_table(summary).replace("rig sim:", "rig launch:", 1)]
+    t = summary.get("timing") or {}
+    lat = t.get("latency_us") or {}
+    lines.append(
+        f"  timing: {t.get('mode')} {t.get('ticks_run')}/{t.get('ticks_planned')} ticks in "
+        f"{t.get('wall_s', 0):.2f} s wall ({t.get('ticks_per_s')} ticks/s); stale "
+        f"{t.get('stale_ticks')}, fail-safe events {t.get('failsafe_events')}, late "
+        f"{t.get('late_ticks')}, overruns {t.get('overruns')}; sensor->actuator latency "
+        f"p50 {lat.get('p50', '-')} µs, p99 {lat.get('p99', '-')} µs"
+    )
+    late = t.get("lateness_us")
+    if late:
+        lines.append(
+            f"  lateness: p50 {late['p50']} µs, p99 {late['p99']} µs, max {late['max']} µs, "
+            f"late fraction {t.get('late_fraction', 0):.4f}"
+        )
+    b = summary.get("bus")
+    if b:
+        lines.append(
+            f"  bus {b['spec']}: {b['frames']} frames captured in {b['capture']}, "
+            f"E2E errors {b['e2e_errors']}"
+        )
+    h = summary.get("health", {})
+    lines.append("  healthy: yes" if h.get("healthy") else f"  healthy: NO: {'; '.join(h.get('problems', []))}")
+    lines.append(f"  run folder: {summary['run']['folder']}")
+    return "\n".join(lines)
+
+
+def matrix_table(rows: list[dict[str, Any]]) -> str:
+    head = "| road | case | controller | " + " | ".join(h for _, h, _ in TABLE) + " | healthy |"
+    sep = "|" + "---|" * (4 + len(TABLE))
+    lines = [head, sep]
+    for s in rows:
+        sc, m = s["scenario"], s["metrics"]
+        cells = [fmt.format(m[k]) for k, _, fmt in TABLE]
+        healthy = "yes" if s["health"]["healthy"] else "NO"
+        lines.append(f"| {sc['road']} | {sc['case']} | {sc['controller']} | " + " | ".join(cells) + f" | {healthy} |")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rig.launcher import LaunchOptions, launch
+
+    opts = LaunchOptions(
+        bus=args.bus, mode=args.mode, dbc=args.dbc, timeout_ticks=args.timeout_ticks,
+        capture=not args.no_capture, progress=not args.quiet,
+    )  # fmt: skip
+    if args.all or args.matrix:
+        base = scenario_from_args(args, impl="hil")
+        if args.matrix:
+            scenarios = [Scenario.from_toml(f, base=base) for f in args.matrix]
+        else:
+            scenarios = [
+                base.replace(road=r, case=c, controller=k)
+                for r in MATRIX_ROADS for c in MATRIX_CASES for k in MATRIX_CONTROLLERS
+            ]  # fmt: skip
+        root = args.out or _default_folder("matrix")
+        summaries = []
+        for i, sc in enumerate(scenarios):
+            result = launch(sc, root / f"{i:02d}-{_name(sc)}", opts)
+            summaries.append(result.summary)
+        table = matrix_table(summaries)
+        (root / "matrix.md").write_text(f"# rig launch matrix ({args.mode})\n\n{table}\n")
+        (root / "matrix.json").write_text(json.dumps([s for s in summaries], indent=2) + "\n")
+        print(table)
+        print(f"matrix: {len(summaries)} runs in {root}")
+        return 0 if all(s["health"]["healthy"] for s in summaries) else 1
+    scenario = scenario_from_args(args, impl="hil")
+    folder = args.out or _default_folder(_name(scenario))
+    result = launch(scenario, folder, opts)
+    if args.json:
+        from rig.summary import summary_json
+
+        print(summary_json(result.summary))
+    else:
+        print(format_run(result.summary))
+    if not result.healthy and not result.summary["timing"].get("exit_codes"):
+        raise RigError("run failed")
+    return 0 if result.healthy else 1
