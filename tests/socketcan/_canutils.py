@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import re
 import shutil
+import socket
 import subprocess
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import can
 import pytest
+
+#: The SocketCAN interface the suite runs on.
+CHANNEL = "vcan0"
 
 #: Frame ID used to find out that a capture process is listening; filtered from its output.
 SYNC_ID = 0x7FF
@@ -161,3 +166,37 @@ def recv_all(
         out.append(msg)
     assert len(out) == n, f"received {len(out)} of {n} frames within {timeout} s"
     return out
+
+
+def vcan_problem(channel: str = CHANNEL) -> str | None:
+    """None if ``channel`` is a usable, up CAN interface, else why not."""
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python has no socket.AF_CAN (not Linux?)"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"the kernel has no CAN_RAW sockets ({exc})"
+    try:
+        s.bind((channel,))
+    except OSError as exc:
+        return f"cannot bind a CAN_RAW socket to {channel} ({exc})"
+    finally:
+        s.close()
+    flags = Path(f"/sys/class/net/{channel}/flags")
+    try:
+        if not int(flags.read_text(), 16) & 0x1:  # IFF_UP
+            return f"{channel} is down (sudo ip link set up {channel})"
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def fd_problem(channel: str = CHANNEL) -> str | None:
+    """None if ``channel`` takes CAN FD frames (MTU 72), else why not."""
+    try:
+        mtu = int(Path(f"/sys/class/net/{channel}/mtu").read_text())
+    except (OSError, ValueError) as exc:
+        return f"cannot read the MTU of {channel} ({exc})"
+    if mtu < 72:
+        return f"{channel} has MTU {mtu}, not CAN FD (sudo ip link set {channel} mtu 72)"
+    return None

@@ -8,51 +8,15 @@ tools/uml/uml.py) a missing vcan0 is a failure, never a skip.
 from __future__ import annotations
 
 import os
-import socket
-from pathlib import Path
 
 import pytest
+from _canutils import CHANNEL, fd_problem, vcan_problem
 
-CHANNEL = "vcan0"
 IN_GUEST = os.environ.get("CANRIG_IN_UML") == "1"
 HOW_TO_RUN = (
     "needs a SocketCAN vcan0: run `make test-socketcan` (UML guest with vcan0), or natively on "
     "Linux: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0"
 )
-
-
-def vcan_problem(channel: str = CHANNEL) -> str | None:
-    """None if ``channel`` is a usable, up CAN interface, else why not."""
-    if not hasattr(socket, "AF_CAN"):
-        return "this Python has no socket.AF_CAN (not Linux?)"
-    try:
-        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-    except OSError as exc:
-        return f"the kernel has no CAN_RAW sockets ({exc})"
-    try:
-        s.bind((channel,))
-    except OSError as exc:
-        return f"cannot bind a CAN_RAW socket to {channel} ({exc})"
-    finally:
-        s.close()
-    flags = Path(f"/sys/class/net/{channel}/flags")
-    try:
-        if not int(flags.read_text(), 16) & 0x1:  # IFF_UP
-            return f"{channel} is down (sudo ip link set up {channel})"
-    except (OSError, ValueError):
-        pass
-    return None
-
-
-def fd_problem(channel: str = CHANNEL) -> str | None:
-    """None if ``channel`` takes CAN FD frames (MTU 72), else why not."""
-    try:
-        mtu = int(Path(f"/sys/class/net/{channel}/mtu").read_text())
-    except (OSError, ValueError) as exc:
-        return f"cannot read the MTU of {channel} ({exc})"
-    if mtu < 72:
-        return f"{channel} has MTU {mtu}, not CAN FD (sudo ip link set {channel} mtu 72)"
-    return None
 
 
 _PROBLEM: str | None = None

@@ -38,15 +38,25 @@ if not os.path.exists(junit) or os.path.getsize(junit) == 0:
     print(f"run-socketcan-tests: FAIL: no test report ({junit}); the guest run exited {rc}", file=sys.stderr)
     sys.exit(rc or 1)
 root = ET.parse(junit).getroot()
-suites = [root] if root.tag == "testsuite" else list(root.iter("testsuite"))
-tot = {k: sum(int(s.get(k, 0)) for s in suites) for k in ("tests", "skipped", "failures", "errors")}
-ran = tot["tests"] - tot["skipped"]
-passed = ran - tot["failures"] - tot["errors"]
+n = {"tests": 0, "skipped": 0, "xfailed": 0, "failures": 0, "errors": 0}
+for case in root.iter("testcase"):
+    n["tests"] += 1
+    kinds = {child.tag: child.get("type", "") for child in case}
+    if "failure" in kinds:
+        n["failures"] += 1
+    elif "error" in kinds:
+        n["errors"] += 1
+    elif "skipped" in kinds:
+        # pytest writes an expected failure (a known bug, pytest.xfail) as <skipped type="pytest.xfail">
+        n["xfailed" if kinds["skipped"] == "pytest.xfail" else "skipped"] += 1
+ran = n["tests"] - n["skipped"]
+passed = ran - n["failures"] - n["errors"] - n["xfailed"]
 print(
     f"run-socketcan-tests: {ran} SocketCAN tests ran in the UML guest ({passed} passed, "
-    f"{tot['failures']} failed, {tot['errors']} errors), {tot['skipped']} skipped; "
-    f"{end - start:.1f} s in all"
+    f"{n['xfailed']} known failures (xfail), {n['failures']} failed, {n['errors']} errors), "
+    f"{n['skipped']} skipped; {end - start:.1f} s in all"
 )
+tot = n
 bad = []
 if ran == 0:
     bad.append("no SocketCAN test ran")

@@ -1,0 +1,201 @@
+"""``rig dump`` against Debian's ``candump`` on the same vcan0 traffic, format by format.
+
+Both monitors run at once on one vcan0 and see the same frames: lines without timestamps must be
+identical byte for byte; with timestamps (``-t a/A/d/z``, ``-L``) the timestamp must have
+candump's shape and the rest of the line must be identical (absolute times differ by the
+microseconds between the two receiving sockets).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+from _canutils import CHANNEL, Capture, fd_problem, need_tool, vcan_problem
+
+from rig.dbc import load_dbc
+
+pytestmark = pytest.mark.socketcan
+
+#: candump option sets compared (rig dump takes the same ones).
+VARIANTS: dict[str, list[str]] = {
+    "default": [],
+    "L": ["-L"],
+    "ta": ["-t", "a"],
+    "tA": ["-t", "A"],
+    "td": ["-t", "d"],
+    "tz": ["-t", "z"],
+    "x": ["-x"],
+    "a": ["-a"],
+    "L-x": ["-L", "-x"],
+    "ta-x-a": ["-t", "a", "-x", "-a"],
+}
+#: candump's timestamp fields: ``-t`` lines start with a space, ``-L`` lines do not.
+TS_SHAPES = {
+    "a": r" \((\d{10})\.(\d{6})\) ",
+    "A": r" \(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d\.\d{6}\) ",
+    "d": r" \((\d{3})\.(\d{6})\) ",
+    "z": r" \((\d{3})\.(\d{6})\) ",
+    "L": r"\((\d{10})\.(\d{6})\) ",
+}
+_SYNC = re.compile(r"(^|\s)7FF(#|\s)")
+
+
+def _is_sync(line: str) -> bool:
+    return _SYNC.search(line) is not None
+
+
+def _rig() -> list[str]:
+    exe = Path(sys.executable).with_name("rig")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("rig")
+    if found is None:
+        pytest.fail("the rig command is not installed (pip install -e .)", pytrace=False)
+    return [found]
+
+
+def _traffic() -> list[can.Message]:
+    """Frames that exercise every branch of candump's formatting, then the DBC's frames."""
+    msgs = [
+        can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x11\x22\x33\x44"),
+        can.Message(arbitration_id=0x0F0, is_extended_id=False, data=b""),
+        can.Message(arbitration_id=0x321, is_extended_id=False, data=b"Hi CAN!\x7f"),  # -a
+        can.Message(arbitration_id=0x124, is_extended_id=False, is_remote_frame=True, dlc=0),
+        can.Message(arbitration_id=0x125, is_extended_id=False, is_remote_frame=True, dlc=3),
+        can.Message(
+            arbitration_id=0x100,
+            is_extended_id=False,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(64)),
+        ),
+        can.Message(arbitration_id=0x110, is_extended_id=False, is_fd=True, data=bytes(range(12))),
+        can.Message(
+            arbitration_id=0x111,
+            is_extended_id=False,
+            is_fd=True,
+            error_state_indicator=True,
+            data=b"\xaa" * 5,
+        ),
+        # the first extended ID: candump indents standard IDs from now on
+        can.Message(arbitration_id=0x1ABCDE01, is_extended_id=True, data=bytes(range(8))),
+        can.Message(
+            arbitration_id=0x18DAF110,
+            is_extended_id=True,
+            is_fd=True,
+            bitrate_switch=True,
+            data=b"ascii in FD",
+        ),
+        can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x01\x02"),
+    ]
+    db = load_dbc()
+    for m in db.messages:
+        data = m.encode({s.name: s.minimum or 0 for s in m.signals}, strict=False)
+        msgs.append(
+            can.Message(
+                arbitration_id=m.frame_id,
+                is_extended_id=m.is_extended_frame,
+                is_fd=m.is_fd,
+                bitrate_switch=m.is_fd,
+                data=data,
+            )
+        )
+    return msgs
+
+
+@pytest.fixture(scope="module")
+def captures(request: pytest.FixtureRequest) -> Iterator[dict[str, tuple[list[str], list[str]]]]:
+    """Every variant of candump and of rig dump capturing one burst of traffic: (candump, rig)."""
+    problem = vcan_problem() or fd_problem()
+    if problem:
+        pytest.fail(f"vcan0 unusable: {problem}", pytrace=False)  # conftest skips on hosts
+    need_tool("candump")
+    rig = _rig()
+    tx = can.Bus(interface="socketcan", channel=CHANNEL, fd=True)
+    caps: dict[str, tuple[Capture, Capture]] = {}
+    try:
+        for name, opts in VARIANTS.items():
+            caps[name] = (
+                Capture(["candump", *opts, CHANNEL]),
+                Capture([*rig, "dump", *opts, CHANNEL]),
+            )
+        for ref, ours in caps.values():
+            ref.wait_ready(tx, is_sync=_is_sync)
+            ours.wait_ready(tx, is_sync=_is_sync, timeout=30.0)
+        traffic = _traffic()
+        for msg in traffic:
+            tx.send(msg)
+            time.sleep(0.002)  # distinct -t d deltas; not needed for correctness
+        n = len(traffic)
+        for ref, ours in caps.values():
+            for cap in (ref, ours):
+                cap.wait_for(lambda lines: len([x for x in lines if not _is_sync(x)]) >= n, 10.0)
+        out = {}
+        for name, (ref, ours) in caps.items():
+            out[name] = (
+                [x for x in ref.stop() if not _is_sync(x)],
+                [x for x in ours.stop() if not _is_sync(x)],
+            )
+        yield out
+    finally:
+        tx.shutdown()
+        for ref, ours in caps.values():
+            ref.__exit__(None, None, None)
+            ours.__exit__(None, None, None)
+
+
+def _split_ts(name: str, line: str) -> tuple[str, str]:
+    opts = VARIANTS[name]
+    mode = "L" if "-L" in opts else (opts[opts.index("-t") + 1] if "-t" in opts else None)
+    if mode is None:
+        return "", line
+    m = re.match(TS_SHAPES[mode], line)
+    assert m, f"{name}: timestamp not in candump's shape: {line!r}"
+    return m.group(0), line[m.end() :]
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_rig_dump_matches_candump(captures, name: str) -> None:
+    ref, ours = captures[name]
+    n = len(_traffic())
+    assert len(ref) == n, f"candump {VARIANTS[name]} printed {len(ref)} of {n} frames: {ref}"
+    assert len(ours) == n, f"rig dump {VARIANTS[name]} printed {len(ours)} of {n} frames: {ours}"
+    fdf_only: list[str] = []
+    for a, b in zip(ref, ours, strict=True):
+        ts_a, rest_a = _split_ts(name, a)
+        ts_b, rest_b = _split_ts(name, b)
+        if rest_b != rest_a and _differs_by_fdf_only(rest_a, rest_b):
+            fdf_only.append(f"rig dump {b!r} vs candump {a!r}")
+        else:
+            assert rest_b == rest_a, f"rig dump {VARIANTS[name]}:\n  {b!r}\ncandump:\n  {a!r}"
+        if "-L" in VARIANTS[name] or VARIANTS[name][:2] == ["-t", "a"]:
+            t_a = float(ts_a.strip("() "))
+            t_b = float(ts_b.strip("() "))
+            assert abs(t_a - t_b) < 1.0, f"absolute timestamps {ts_a} vs {ts_b}"
+    if fdf_only:
+        # Known bug, reported to rig dump's owners: Linux >= 6.2 sets CANFD_FDF (0x04) in the
+        # flags of every CAN FD frame it delivers, and candump -L prints the raw flags nibble
+        # (``100##5...`` for BRS); python-can drops FDF, so rig dump prints ``100##1...``.
+        # Everything else on these lines is identical (checked above). Remove this once
+        # rig.monitor.candump prints FDF for FD frames.
+        pytest.xfail(
+            f"{len(fdf_only)} FD lines differ only by the CANFD_FDF flag nibble (kernel sets "
+            f"0x04, rig dump omits it), e.g. {fdf_only[0]}"
+        )
+
+
+_FD_FLAGS = re.compile(r"^(?P<pre>.*?[0-9A-F]{3,8}##)(?P<flags>[0-9A-F])(?P<post>.*)$")
+
+
+def _differs_by_fdf_only(candump_rest: str, rig_rest: str) -> bool:
+    a, b = _FD_FLAGS.match(candump_rest), _FD_FLAGS.match(rig_rest)
+    if not a or not b or a["pre"] != b["pre"] or a["post"] != b["post"]:
+        return False
+    return int(a["flags"], 16) == int(b["flags"], 16) | 0x04
