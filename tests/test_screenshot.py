@@ -1,0 +1,73 @@
+"""tools/screenshot.py: the real viewer, headless, shows the default blueprint of a run."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.recording import RunRecorder, synthetic_run
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "tools" / "screenshot.py"
+sys.path.insert(0, str(ROOT / "tools"))
+import screenshot  # noqa: E402
+
+
+def _vulkan_or_skip() -> None:
+    try:
+        screenshot.check_vulkan()
+    except screenshot.ScreenshotError as exc:
+        pytest.skip(str(exc))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("shot-run")
+    plant, ecu = synthetic_run(2500)
+    for role, record in (("plant", plant), ("ecu", ecu)):
+        with RunRecorder("run-shot", role, folder) as rec:
+            for start in range(0, 2500, 100):
+                rec.flush(record, start, start + 100)
+    return folder
+
+
+def test_screenshot_shows_the_default_blueprint(run_dir: Path, tmp_path: Path) -> None:
+    _vulkan_or_skip()
+    from PIL import Image
+
+    out = tmp_path / "shot.png"
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), str(run_dir), str(out), "--time", "1.1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "error" not in proc.stderr.lower(), proc.stderr  # view reports are printed
+    img = np.asarray(Image.open(out).convert("RGB"), dtype=float)
+    assert img.shape[:2] == (900, 1600)
+    assert img.std() > 10.0, "the screenshot is (nearly) one colour"
+    # The half-car view (top left, about x < 0.25 W, y < 0.45 H) draws the body in its blue.
+    view = img[60:400, 0:400]
+    body = np.all(np.abs(view - np.array([90, 150, 240])) < 40, axis=-1)
+    assert body.sum() > 200, "no half-car body drawn in the top-left view"
+    # The plots: the right 3/4 hold many distinct colours (lines, legends, limit lines in red).
+    plots = img[60:860, 400:].reshape(-1, 3)
+    red = np.all(np.abs(plots - np.array([200, 40, 40])) < 40, axis=-1)
+    assert red.sum() > 500, "no red constraint lines in the figure grid"
+
+
+def test_screenshot_clear_error_without_rrd(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), str(tmp_path), str(tmp_path / "x.png")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "holds no .rrd files" in proc.stderr
+    assert not (tmp_path / "x.png").exists()
