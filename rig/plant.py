@@ -158,7 +158,7 @@ class Plant:
             c1, c2, c3, c4 = x1 + hh * b2, x2 + hh * l2, x3 + hh * b4, x4 + hh * l4
             c5, c6, c7, c8 = x5 + hh * b6, x6 + hh * l6, x7 + hh * b8, x8 + hh * l8
             m2, m4, m6, m8 = acc(c1, c2, c3, c4, c5, c6, c7, c8, mf, mfd, mr, mrd, uf, ur)
-            t = t0 + (i + 1) * h
+            t = t0 + (i + 1) * h if i + 1 < self.substeps else (self.tick + 1) * self.dt
             rf, rfd, rr, rrd = road_at(t)
             d1, d2, d3, d4 = x1 + h * c2, x2 + h * m2, x3 + h * c4, x4 + h * m4
             d5, d6, d7, d8 = x5 + h * c6, x6 + h * m6, x7 + h * c8, x8 + h * m8
