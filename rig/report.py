@@ -256,6 +256,30 @@ def not_reproduced_md(runs: Mapping[RunKey, Run], config: ReportConfig) -> str:
     return "\n".join(out) + "\n"
 
 
+def reproduced_md(runs: Mapping[RunKey, Run], config: ReportConfig) -> str:
+    """The paper's qualitative claims that the equations do bear out, with our numbers."""
+    ok = sum(1 for r in runs.values() if r.metrics["constraints_ok"])
+    pairs = [
+        (runs[("II", r, "blf", "continuous")].metrics, runs[("II", r, "qlf", "continuous")].metrics)
+        for r in config.roads
+    ]
+    smaller = all(q[e] < b[e] for b, q in pairs for e in ("peak_e1", "peak_e3"))
+    verdict = "smaller with QLF than with BLF on every road" if smaller else "not always smaller"
+    out = [
+        f"- Safety constraints (eqs 7, 8, 10) hold in {ok} of {len(runs)} runs (table below).",
+        f"- Tracking errors (Figs 6, 9, 12; the paper: QLF converges faster) are {verdict};"
+        " peaks over the run, continuous, Case II:\n",
+        "| road | peak e1 BLF [m] | peak e1 QLF [m] | peak e3 BLF [rad] | peak e3 QLF [rad] |",
+        "|---|---|---|---|---|",
+    ]
+    for road, (bm, qm) in zip(config.roads, pairs, strict=True):
+        out.append(
+            f"| {road} | {bm['peak_e1']:.3g} | {qm['peak_e1']:.3g} | {bm['peak_e3']:.3g} |"
+            f" {qm['peak_e3']:.3g} |"
+        )
+    return "\n".join(out) + "\n"
+
+
 def digital_md(runs: Mapping[RunKey, Run], config: ReportConfig) -> str:
     """How much a digital ECU (zoh, hil) gives back of the continuous result (fact 4)."""
     impls = [i for i in config.impls if i != "continuous" and any(k[3] == i for k in runs)]
@@ -502,6 +526,8 @@ def report_markdown(
         paper_tables_md(runs, config),
         "## Where the paper's numbers are not reproduced, and why\n",
         not_reproduced_md(runs, config),
+        "## What is reproduced\n",
+        reproduced_md(runs, config),
         "## What the digital ECU changes\n",
         digital_md(runs, config),
         "## Constraint checks\n",
