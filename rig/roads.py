@@ -137,46 +137,65 @@ class RandomRoad:
             z, z1, z2 = w * z, w1 * z + w * z1, w2 * z + 2.0 * w1 * z1 + w * z2
         self.dx = dx
         self.x_end = (n_used - 1) * dx
-        h = dx  # node derivatives pre-scaled to the unit interval
-        self._z: list[float] = z.tolist()
-        self._m: list[float] = (z1 * h).tolist()
-        self._c: list[float] = (z2 * (h * h)).tolist()
-        self._last = n_used - 1
         self.profile_x = x
         self.profile_z = z
+        # Per interval, the quintic Hermite of (z, z', z'') at both ends as a polynomial in
+        # s = (x - x_i)/dx (Horner: about 20 flops per call); slope coefficients in m/s.
+        p0, p1 = z[:-1], z[1:]
+        m0, m1 = z1[:-1] * dx, z1[1:] * dx
+        c0, c1 = z2[:-1] * dx * dx, z2[1:] * dx * dx
+        dp = p1 - p0
+        a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
+        a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
+        a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
+        k = self.speed / dx  # d s / d t in 1/s
+        table = np.stack(
+            [
+                p0,
+                m0,
+                0.5 * c0,
+                a3,
+                a4,
+                a5,
+                k * m0,
+                k * c0,
+                3.0 * k * a3,
+                4.0 * k * a4,
+                5.0 * k * a5,
+            ],
+            axis=1,
+        )
+        self._coef: list[tuple[float, ...]] = [tuple(row) for row in table.tolist()]
+        self._rate = k  # nodes per second
+        self._delay_nodes = self.delay * k
 
-    def profile(self, x: float) -> tuple[float, float]:
-        """z(x) in m and dz/dx; zero before x = 0, error past the tabulated length."""
-        if x <= 0.0:
+    def _eval(self, u: float) -> tuple[float, float]:
+        """(z in m, dz/dt in m/s) at u = x/dx grid units."""
+        if u <= 0.0:
             return 0.0, 0.0
-        u = x / self.dx
         i = int(u)
-        if i >= self._last:
+        if i >= len(self._coef):
             raise RigError(
-                f"random road evaluated at x = {x:.1f} m beyond its {self.x_end:.1f} m: "
-                "make the road with the run's duration"
+                f"random road evaluated at x = {u * self.dx:.1f} m beyond its {self.x_end:.1f} m:"
+                " make the road with the run's duration"
             )
         s = u - i
-        zs, ms, cs = self._z, self._m, self._c
-        p0, p1, m0, m1, c0, c1 = zs[i], zs[i + 1], ms[i], ms[i + 1], cs[i], cs[i + 1]
-        s2 = s * s
-        s3 = s2 * s
-        t = 1.0 - s
-        t2 = t * t
-        t3 = t2 * t
-        # quintic Hermite in symmetric form: each end's basis is the other's mirrored
-        z = t3 * ((1.0 + 3.0 * s + 6.0 * s2) * p0 + (s + 3.0 * s2) * m0 + 0.5 * s2 * c0)
-        z += s3 * ((1.0 + 3.0 * t + 6.0 * t2) * p1 - (t + 3.0 * t2) * m1 + 0.5 * t2 * c1)
-        dz = t2 * (-30.0 * s2 * (p0 - p1) + (1.0 + 2.0 * s - 15.0 * s2) * m0)
-        dz += s2 * (-15.0 * t2 + 2.0 * t + 1.0) * m1
-        dz += 0.5 * s * t2 * (2.0 - 5.0 * s) * c0 + 0.5 * s2 * t * (3.0 - 5.0 * s) * c1
-        return z, dz / self.dx
+        a0, a1, a2, a3, a4, a5, b1, b2, b3, b4, b5 = self._coef[i]
+        return (
+            a0 + s * (a1 + s * (a2 + s * (a3 + s * (a4 + s * a5)))),
+            b1 + s * (b2 + s * (b3 + s * (b4 + s * b5))),
+        )
+
+    def profile(self, x: float) -> tuple[float, float]:
+        """z(x) in m and dz/dx in m/m; zero before x = 0, error past the tabulated length."""
+        z, zd = self._eval(x / self.dx)
+        return z, zd / self.speed
 
     def at(self, t: float) -> RoadSample:
-        v = self.speed
-        zf, sf = self.profile(v * t)
-        zr, sr = self.profile(v * (t - self.delay))
-        return (zf, sf * v, zr, sr * v)
+        u = t * self._rate
+        zf, zfd = self._eval(u)
+        zr, zrd = self._eval(u - self._delay_nodes)
+        return (zf, zfd, zr, zrd)
 
     def breakpoints(self) -> list[float]:
         return []
