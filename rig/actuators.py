@@ -80,10 +80,16 @@ class ActuatorModel:
         self._delay_r = DelayLine(delay_ticks)
         self._lag_f = FirstOrderLag(params.lag_tau, dt) if params.lag_tau > 0.0 else None
         self._lag_r = FirstOrderLag(params.lag_tau, dt) if params.lag_tau > 0.0 else None
+        self.ideal = delay_ticks == 0 and not self.resolution and self._lag_f is None
 
     def step(self, cmd_f: float, cmd_r: float) -> ActuatorOutput:
         """Force applied over this tick for the commands received this tick."""
         u_max = self.u_max
+        if self.ideal:  # the common case, 1000 times per simulated second: inline
+            uf = u_max if cmd_f > u_max else (-u_max if cmd_f < -u_max else cmd_f)
+            ur = u_max if cmd_r > u_max else (-u_max if cmd_r < -u_max else cmd_r)
+            lim = u_max - SAT_TOL
+            return ActuatorOutput(uf, ur, uf >= lim or uf <= -lim or ur >= lim or ur <= -lim)
         uf = saturate(quantize(self._delay_f.step(cmd_f), self.resolution), u_max)
         ur = saturate(quantize(self._delay_r.step(cmd_r), self.resolution), u_max)
         sat = abs(uf) >= u_max - SAT_TOL or abs(ur) >= u_max - SAT_TOL

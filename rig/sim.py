@@ -8,6 +8,7 @@ and actuator saturation); ``hil`` runs the real DBC codec in-process via ``rig.l
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 from collections.abc import Callable
 from typing import cast
@@ -16,7 +17,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ecu.calibration import ControllerParams, Split
-from ecu.controllers import Measurement, law, make_controller
+from ecu.controllers import Controller, Measurement, law, make_controller
 from rig.actuators import ActuatorModel
 from rig.errors import RigError
 from rig.plant import Accelerations, Plant, make_accelerations
@@ -61,7 +62,26 @@ def simulate_zoh(scenario: Scenario) -> tuple[Record, Record]:
     prow: list[tuple[float, ...]] = []
     erow: list[tuple[float, ...]] = []
     pappend, eappend = prow.append, erow.append
-    for k in range(scenario.n_ticks):
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # 2 x N tuples of floats, no cycles: the collector only costs time here
+    try:
+        _zoh_loop(scenario.n_ticks, dt, plant, ctrl, act, pappend, eappend)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    return record_from_rows(PLANT_FIELDS, prow), record_from_rows(ECU_FIELDS, erow)
+
+
+def _zoh_loop(
+    n: int,
+    dt: float,
+    plant: Plant,
+    ctrl: Controller,
+    act: ActuatorModel,
+    pappend: Callable[[tuple[float, ...]], None],
+    eappend: Callable[[tuple[float, ...]], None],
+) -> None:
+    for k in range(n):
         t = k * dt
         x = plant.state
         cmd = ctrl.step(Measurement(*x), t)
@@ -73,7 +93,6 @@ def simulate_zoh(scenario: Scenario) -> tuple[Record, Record]:
             + (cmd.uf, cmd.ur, uf, ur, 1.0)
         )
         eappend((t, *ctrl.diag))
-    return record_from_rows(PLANT_FIELDS, prow), record_from_rows(ECU_FIELDS, erow)
 
 
 def simulate_continuous(scenario: Scenario) -> tuple[Record, Record]:
