@@ -10,6 +10,7 @@ streams, if any) merge into one recording in the viewer. API::
     #   (only one process should spawn; the other passes connect=rec.viewer_url)
     ...
     rec.flush(record, start, stop)   # every ~100 ticks: record[field][start:stop] -> rerun
+    #   (contiguous slices are merged and sent every batch_ticks=500 ticks; close() sends the rest)
     rec.bus(tick, cycle_ms={"RIG_Sensors": 1.0}, e2e_errors={"ECU_Actuator": 0}, late_ticks=3)
     rec.event(tick, "fail-safe: actuator frame stale for 5 ticks", level="WARN")
     rec.summary(summary_dict_or_markdown)     # at the end: static markdown document
@@ -22,8 +23,16 @@ fields (``x1r`` ...) under ``ecu/**``; a record with both logs both (offline ``r
 An optional ``wall_time`` field (or argument), epoch seconds per tick, adds the ``wall_time``
 timeline (real-time mode). The ``sim_time`` timeline is ``tick * dt``, exact in nanoseconds.
 
-Cost: one ``send_columns`` per entity per flush (~25 calls), about 1-5 µs per tick
-(``tools/bench_rerun.py``), against ~28 µs for a single ``rr.log`` per tick.
+Entities (sim_time timeline): ``plant/body/{zc,zc_dot,phi,phi_dot}``, ``plant/wheels/{zu,zu_dot}``,
+``plant/road``, ``plant/accel/{heave,pitch}``, ``plant/travel/{front,rear,limits}``,
+``plant/load_ratio/{front,rear,limit}``, ``plant/tire_force``, ``plant/force/{front,rear,limits}``,
+``plant/actuator/fresh``; ``ecu/reference/{x1r,x3r}``, ``ecu/error/{e1..e4,e1_bounds,e3_bounds}``,
+``ecu/theta/{theta1_hat,theta2_hat,theta1_bounds,theta2_bounds}``, ``ecu/force/{front,rear}``;
+``halfcar/{car,cg}`` every 10 ticks; ``bus/<role>/...``, ``events/<role>``, ``summary/<role>``.
+
+Cost (``tools/bench_rerun.py``, one ``send_columns`` per entity per batch, ~22 for the plant):
+about 5 µs per tick for the plant (half car included) and 2 µs for the ECU, against ~28 µs for
+one ``rr.log`` of the record row per tick.
 """
 
 from __future__ import annotations
@@ -256,8 +265,10 @@ class RunRecorder:
 
     ``role`` is ``"plant"``, ``"ecu"`` or ``"sim"``; it names the ``.rrd`` file
     (``<run_dir>/<role>.rrd``) and the bus-health and event entities.
-    ``run_dir=None`` writes no file (live streaming only). ``enabled=False`` makes every call a
-    no-op (``rig launch --no-rerun``).
+    ``run_dir=None`` writes no file (live streaming only; with no viewer either, the recorder
+    is disabled). ``enabled=False`` makes every call a no-op (``rig launch --no-rerun``).
+    ``limits`` sets the constraint lines (pass the scenario's), ``geometry`` the half car
+    (axles, road speed, ×scale, decimation), ``batch_ticks`` the ticks merged per send.
     """
 
     run_id: str
@@ -280,6 +291,8 @@ class RunRecorder:
         self._pending: tuple[Any, int, int, npt.ArrayLike | None] | None = None
         self.path: Path | None = None
         self.viewer_url: str | None = self.connect
+        if self.run_dir is None and self.connect is None and not self.spawn:
+            self.enabled = False  # nowhere to send: do not buffer the run in memory
         if not self.enabled:
             return
         self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.run_id)
@@ -289,7 +302,12 @@ class RunRecorder:
             self.path = Path(self.run_dir) / f"{self.role}.rrd"
             sinks.append(rr.FileSink(self.path))
         if self.spawn:
-            rr.spawn(port=self.spawn_port, connect=False, hide_welcome_screen=True)
+            rr.spawn(
+                port=self.spawn_port,
+                connect=False,
+                hide_welcome_screen=True,
+                executable_path=_viewer_binary(),
+            )
             self.viewer_url = f"rerun+http://127.0.0.1:{self.spawn_port}/proxy"
         if self.viewer_url is not None:
             sinks.append(rr.GrpcSink(self.viewer_url))
@@ -298,8 +316,7 @@ class RunRecorder:
             from rig.blueprint import default_blueprint
 
             blueprint = default_blueprint(self.geometry)
-        if sinks:
-            self.stream.set_sinks(*sinks, default_blueprint=blueprint)
+        self.stream.set_sinks(*sinks, default_blueprint=blueprint)
         self.stream.send_recording_name(f"canrig {self.run_id}")
 
     # -- static styling -------------------------------------------------------------------
@@ -506,6 +523,16 @@ class RunRecorder:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _viewer_binary() -> str | None:
+    """The native viewer in the rerun-sdk wheel (the ``rerun`` on PATH may be missing)."""
+    try:
+        import rerun_cli
+    except ImportError:
+        return None
+    path = Path(rerun_cli.__file__).resolve().parent / "rerun"
+    return str(path) if path.is_file() else None
 
 
 def _as_mapping(record: Any) -> Mapping[str, npt.ArrayLike]:

@@ -71,3 +71,35 @@ def test_screenshot_clear_error_without_rrd(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "holds no .rrd files" in proc.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_live_stream_to_a_viewer_merges_plant_and_ecu(tmp_path: Path) -> None:
+    """connect=URL: both processes' streams land in one recording of the running viewer."""
+    _vulkan_or_skip()
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    plant, ecu = synthetic_run(1200)
+    with screenshot.headless_viewer("800x600", tmp_path / "viewer.log") as (proc, port):
+        client = screenshot.connect(port, proc, 60.0)
+        assert isinstance(client, ViewerClient)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        for role, record in (("plant", plant), ("ecu", ecu)):
+            with RunRecorder("run-live", role, None, connect=url) as rec:
+                for start in range(0, 1200, 100):
+                    rec.flush(record, start, start + 100)
+        deadline = time.monotonic() + 60
+        recordings: list = []
+        while time.monotonic() < deadline:
+            recordings = [r for r in client.get_state().recordings if "run-live" in r.store_id]
+            ends = [t.end for r in recordings for t in r.timelines if t.name == "sim_time"]
+            if ends and ends[0] == 1199 * 1_000_000:
+                break
+            time.sleep(0.2)
+        assert len(recordings) == 1, [r.store_id for r in client.get_state().recordings]
+        sim = [t for t in recordings[0].timelines if t.name == "sim_time"]
+        assert sim and sim[0].start == 0 and sim[0].end == 1199 * 1_000_000
+        schema = client.get_recording_schema(recordings[0].store_id, paths_only=True)
+        paths = {e.entity_path for e in schema.entities}
+        assert {"/plant/travel/front", "/ecu/error/e1", "/halfcar/car"} <= paths
