@@ -227,6 +227,7 @@ SHIM_C = r"""
 #include <errno.h>
 #include <fcntl.h>
 #include <linux/can.h>
+#include <linux/can/raw.h>
 #include <net/if.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -271,7 +272,22 @@ int setsockopt(int fd, int level, int name, const void *val, socklen_t len) {
     static int (*real)(int, int, int, const void *, socklen_t);
     if (!real)
         real = dlsym(RTLD_NEXT, "setsockopt");
-    return is_fake(fd) ? 0 : real(fd, level, name, val, len);
+    if (!is_fake(fd))
+        return real(fd, level, name, val, len);
+    /* record what candump asks the kernel for: filters, error mask, join */
+    const char *path = getenv("CANSHIM_SOCKOPTS");
+    FILE *f = path ? fopen(path, "a") : NULL;
+    if (f && level == SOL_CAN_RAW && name == CAN_RAW_FILTER)
+        for (size_t i = 0; i < len / sizeof(struct can_filter); i++)
+            fprintf(f, "F %08X %08X\n", ((const struct can_filter *)val)[i].can_id,
+                    ((const struct can_filter *)val)[i].can_mask);
+    if (f && level == SOL_CAN_RAW && name == CAN_RAW_ERR_FILTER)
+        fprintf(f, "E %08X\n", *(const unsigned int *)val);
+    if (f && level == SOL_CAN_RAW && name == CAN_RAW_JOIN_FILTERS)
+        fprintf(f, "J %d\n", *(const int *)val);
+    if (f)
+        fclose(f);
+    return 0;
 }
 
 int bind(int fd, const struct sockaddr *a, socklen_t l) {
@@ -469,6 +485,31 @@ def test_byte_for_byte_against_real_candump(
     )
     got = [dump.format(msg, IFACES[i - 1]) for msg, i in REFERENCE_FRAMES]
     assert got == expected
+
+
+@pytest.mark.parametrize(
+    "spec",
+    ["123:7FF", "12345678:DFFFFFFF", "300~7F0,#000000FF", "100:700,7FF~7FF,j", "0~0,#FFFFFFFF"],
+)
+def test_filters_parse_to_what_real_candump_sets(shim: Path, tmp_path: Path, spec: str) -> None:
+    """candump's setsockopt(CAN_RAW_FILTER / _ERR_FILTER / _JOIN_FILTERS) equals our parse."""
+    sockopts = tmp_path / "sockopts.txt"
+    empty = tmp_path / "none.txt"
+    empty.write_text("")
+    env = dict(
+        os.environ,
+        CANSHIM_IN=str(empty),
+        CANSHIM_IFS="vcan0",
+        CANSHIM_SOCKOPTS=str(sockopts),
+        LD_PRELOAD=str(shim),
+    )
+    subprocess.run([CANDUMP, f"vcan0,{spec}"], env=env, capture_output=True, timeout=10)
+    real = sockopts.read_text().splitlines()
+    ours = parse_filters(spec)
+    expected = [f"E {ours.err_mask:08X}"] if ours.err_mask else []
+    expected += ["J 1"] if ours.join else []
+    expected += [f"F {f.can_id:08X} {f.can_mask:08X}" for f in ours.filters]
+    assert real == expected
 
 
 # ----------------------------------------------------------------------------- filters
