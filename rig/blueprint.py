@@ -59,7 +59,7 @@ def halfcar_view(geo: HalfCarGeometry | None = None) -> rrb.View:
 
 def bus_views() -> rrb.Container:
     return rrb.Tabs(
-        rrb.TimeSeriesView(name="Bus health", origin="/bus"),
+        rrb.TimeSeriesView(name="Bus health", origin="/bus/health"),
         rrb.TextLogView(name="Events", origin="/events"),
         rrb.TextDocumentView(name="Summary", origin="/summary"),
         rrb.Vertical(

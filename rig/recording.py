@@ -28,7 +28,8 @@ Entities (sim_time timeline): ``plant/body/{zc,zc_dot,phi,phi_dot}``, ``plant/wh
 ``plant/load_ratio/{front,rear,limit}``, ``plant/tire_force``, ``plant/force/{front,rear,limits}``,
 ``plant/actuator/fresh``; ``ecu/reference/{x1r,x3r}``, ``ecu/error/{e1..e4,e1_bounds,e3_bounds}``,
 ``ecu/theta/{theta1_hat,theta2_hat,theta1_bounds,theta2_bounds}``, ``ecu/force/{front,rear}``;
-``halfcar/{car,cg}`` every 10 ticks; ``bus/<role>/...``, ``events/<role>``, ``summary/<role>``.
+``halfcar/{car,cg}`` every 10 ticks; ``bus/health/<role>/...``, ``events/<role>``,
+``summary/<role>``.
 
 Cost (``tools/bench_rerun.py``, one ``send_columns`` per entity per batch, ~22 for the plant):
 about 5 µs per tick for the plant (half car included) and 2 µs for the ECU, against ~28 µs for
@@ -451,7 +452,7 @@ class RunRecorder:
         wall_time: float | None = None,
     ) -> None:
         """Bus health at ``tick`` (call every ~100 ticks): per-message cycle time (ms) and E2E
-        error counts, late ticks, and any other counters, under ``bus/<role>/...``."""
+        error counts, late ticks, and any other counters, under ``bus/health/<role>/...``."""
         if not self.enabled:
             return
         values: dict[str, float] = {}
@@ -467,7 +468,7 @@ class RunRecorder:
             np.array([tick], dtype=np.int64), None if wall_time is None else np.array([wall_time])
         )
         for name, v in values.items():
-            path = f"bus/{self.role}/{name}"
+            path = f"bus/health/{self.role}/{name}"
             if path not in self._styled:
                 self._styled.add(path)
                 self.stream.log(

@@ -130,7 +130,7 @@ def test_limit_lines_and_other_entities(run_dir: Path) -> None:
     frames = len(range(0, N, halfcar.HalfCarGeometry().every))
     assert rows["/halfcar/car"] == frames and rows["/halfcar/cg"] == frames
     assert rows["/events/plant"] == 1
-    assert rows["/bus/plant/cycle_ms/ECU_Actuator"] == len(range(0, N, 100))
+    assert rows["/bus/health/plant/cycle_ms/ECU_Actuator"] == len(range(0, N, 100))
     assert "/summary/plant" in static_entities(run_dir / "plant.rrd")
 
 
@@ -289,3 +289,22 @@ def test_python_m_can_logger_writes_an_rrd(tmp_path: Path) -> None:
     assert path.is_file(), out.decode(errors="replace")
     assert RrdReader(path).recordings()[0].application_id == APPLICATION_ID
     assert "/bus/RIG_Sensors/zc" in static_entities(path)  # signal names logged up front
+
+
+# -- rig view ------------------------------------------------------------------------------------
+
+
+def test_rig_view_opens_every_rrd_of_the_run(run_dir: Path, capsys: pytest.CaptureFixture) -> None:
+    from rig.cli.main import main
+
+    assert main(["view", str(run_dir), "--dry-run"]) == 0
+    words = capsys.readouterr().out.split()
+    assert words[0].endswith("rerun")
+    assert sorted(Path(w).name for w in words[1:]) == ["ecu.rrd", "plant.rrd"]
+
+
+def test_rig_view_clear_error_without_rrd(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from rig.cli.main import main
+
+    assert main(["view", str(tmp_path)]) == 2
+    assert "holds no .rrd files" in capsys.readouterr().err
