@@ -11,9 +11,15 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
+import numpy as np
+
+from rig.errors import RigError
 from rig.params import VehicleParams
 from rig.roads import Road, RoadSample
 from rig.typechecking import StateTuple
+
+#: s of road samples precomputed at a time (within the random road's 1 s margin).
+CHUNK_S = 0.25
 
 #: (x1..x8, zr_f, zr_f_dot, zr_r, zr_r_dot, uf, ur) -> (zc_acc, phi_acc, zuf_acc, zur_acc)
 Accelerations = Callable[..., tuple[float, float, float, float]]
@@ -107,6 +113,36 @@ class Plant:
         self._inv_ff = 1.0 / vehicle.static_load_front
         self._inv_fr = 1.0 / vehicle.static_load_rear
         self._road_now: RoadSample = road.at(0.0)
+        # Road samples at the RK4 midpoints and substep ends, precomputed for a chunk of ticks
+        # with the road's vectorised at_many (the same floats as at(), ~20x cheaper per sample).
+        self._chunk = max(1, round(CHUNK_S / dt))
+        self._per_tick = 2 * self.substeps
+        self._k0 = 0
+        self._cache: list[RoadSample] = []
+
+    def _refill(self) -> None:
+        """Road samples of ticks [tick, tick + chunk): per tick, (mid, end) of each substep."""
+        self._k0 = k0 = self.tick
+        dt, n_sub = self.dt, self.substeps
+        h = dt / n_sub
+        hh = 0.5 * h
+        ticks = np.arange(k0, k0 + self._chunk, dtype=np.float64)
+        t0 = ticks * dt
+        cols = []
+        for i in range(n_sub):
+            cols.append(t0 + i * h + hh if i else t0 + hh)
+            cols.append(t0 + (i + 1) * h if i + 1 < n_sub else (ticks + 1.0) * dt)
+        times = np.stack(cols, axis=1).ravel()
+        many = getattr(self.road, "at_many", None)
+        if many is None:
+            self._cache = [self.road.at(t) for t in times.tolist()]
+            return
+        try:
+            rows = many(times).tolist()
+        except RigError:  # past the road's end: sample tick by tick so the error says when
+            self._chunk = 1
+            rows = many(times[: self._per_tick]).tolist()
+        self._cache = [(r[0], r[1], r[2], r[3]) for r in rows]
 
     @property
     def state(self) -> StateTuple:
@@ -123,10 +159,12 @@ class Plant:
         """Evaluate tick k's signals at (t_k, x_k, u_k), then integrate to t_{k+1} with u held."""
         v = self.vehicle
         acc = self._acc
-        road_at = self.road.at
+        j = (self.tick - self._k0) * self._per_tick
+        if j >= len(self._cache):
+            self._refill()
+            j = 0
+        cache = self._cache
         x1, x2, x3, x4, x5, x6, x7, x8 = self._x
-        t0 = self.tick * self.dt
-        t = t0
         rf, rfd, rr, rrd = self._road_now
         k2, k4, k6, k8 = acc(x1, x2, x3, x4, x5, x6, x7, x8, rf, rfd, rr, rrd, uf, ur)
         sp = math.sin(x3)
@@ -150,7 +188,7 @@ class Plant:
         for i in range(self.substeps):
             if i:
                 k2, k4, k6, k8 = acc(x1, x2, x3, x4, x5, x6, x7, x8, rf, rfd, rr, rrd, uf, ur)
-            mf, mfd, mr, mrd = road_at(t + hh)
+            mf, mfd, mr, mrd = cache[j]
             # stage 2: x + h/2 k1 (k1 of a position is the velocity)
             b1, b2, b3, b4 = x1 + hh * x2, x2 + hh * k2, x3 + hh * x4, x4 + hh * k4
             b5, b6, b7, b8 = x5 + hh * x6, x6 + hh * k6, x7 + hh * x8, x8 + hh * k8
@@ -158,8 +196,8 @@ class Plant:
             c1, c2, c3, c4 = x1 + hh * b2, x2 + hh * l2, x3 + hh * b4, x4 + hh * l4
             c5, c6, c7, c8 = x5 + hh * b6, x6 + hh * l6, x7 + hh * b8, x8 + hh * l8
             m2, m4, m6, m8 = acc(c1, c2, c3, c4, c5, c6, c7, c8, mf, mfd, mr, mrd, uf, ur)
-            t = t0 + (i + 1) * h if i + 1 < self.substeps else (self.tick + 1) * self.dt
-            rf, rfd, rr, rrd = road_at(t)
+            rf, rfd, rr, rrd = cache[j + 1]
+            j += 2
             d1, d2, d3, d4 = x1 + h * c2, x2 + h * m2, x3 + h * c4, x4 + h * m4
             d5, d6, d7, d8 = x5 + h * c6, x6 + h * m6, x7 + h * c8, x8 + h * m8
             n2, n4, n6, n8 = acc(d1, d2, d3, d4, d5, d6, d7, d8, rf, rfd, rr, rrd, uf, ur)

@@ -10,18 +10,24 @@ import math
 from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from rig.errors import RigError
 from rig.params import RoadParams, VehicleParams
 from rig.scenario import Scenario
 
 RoadSample = tuple[float, float, float, float]
+FloatArray = npt.NDArray[np.float64]
 
 
 class Road(Protocol):
     """What the plant needs from a road."""
 
     def at(self, t: float) -> RoadSample: ...
+
+    def at_many(self, t: FloatArray) -> FloatArray:
+        """``at`` for many times at once: shape (len(t), 4); the plant precomputes with it."""
+        ...
 
     def breakpoints(self) -> list[float]:
         """Times in s where the road's second derivative jumps (solve_ivp restarts there)."""
@@ -33,6 +39,9 @@ class FlatRoad:
 
     def at(self, t: float) -> RoadSample:
         return (0.0, 0.0, 0.0, 0.0)
+
+    def at_many(self, t: FloatArray) -> FloatArray:
+        return np.zeros((t.size, 4))
 
     def breakpoints(self) -> list[float]:
         return []
@@ -59,6 +68,17 @@ class BumpRoad:
         zr, zrd = self._one(t - self.delay)
         return (zf, zfd, zr, zrd)
 
+    def _many(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+        inside = (t >= self.t0) & (t <= self.t1)
+        arg = self.w * (t - self.t0)
+        z = np.where(inside, self.half * (1.0 - np.cos(arg)), 0.0)
+        return z, np.where(inside, self.half * self.w * np.sin(arg), 0.0)
+
+    def at_many(self, t: FloatArray) -> FloatArray:
+        zf, zfd = self._many(t)
+        zr, zrd = self._many(t - self.delay)
+        return np.stack([zf, zfd, zr, zrd], axis=1)
+
     def breakpoints(self) -> list[float]:
         return [self.t0, self.t1, self.t0 + self.delay, self.t1 + self.delay]
 
@@ -78,6 +98,14 @@ class PeriodicRoad:
             z += amp * math.sin(w * t)
             zd += amp * w * math.cos(w * t)
         return (z, zd, z, zd)
+
+    def at_many(self, t: FloatArray) -> FloatArray:
+        z = np.zeros_like(t)
+        zd = np.zeros_like(t)
+        for amp, w in self.terms:
+            z += amp * np.sin(w * t)
+            zd += amp * w * np.cos(w * t)
+        return np.stack([z, zd, z, zd], axis=1)
 
     def breakpoints(self) -> list[float]:
         return []
@@ -165,6 +193,7 @@ class RandomRoad:
             ],
             axis=1,
         )
+        self._table = table
         self._coef: list[tuple[float, ...]] = [tuple(row) for row in table.tolist()]
         self._rate = k  # nodes per second
         self._delay_nodes = self.delay * k
@@ -196,6 +225,26 @@ class RandomRoad:
         zf, zfd = self._eval(u)
         zr, zrd = self._eval(u - self._delay_nodes)
         return (zf, zfd, zr, zrd)
+
+    def _eval_many(self, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        i = np.floor(np.maximum(u, 0.0)).astype(np.int64)
+        if i.size and int(i.max()) >= len(self._coef):
+            raise RigError(
+                f"random road evaluated at x = {float(u.max()) * self.dx:.1f} m beyond its "
+                f"{self.x_end:.1f} m: make the road with the run's duration"
+            )
+        s = u - i
+        a0, a1, a2, a3, a4, a5, b1, b2, b3, b4, b5 = self._table[i].T
+        z = a0 + s * (a1 + s * (a2 + s * (a3 + s * (a4 + s * a5))))
+        zd = b1 + s * (b2 + s * (b3 + s * (b4 + s * b5)))
+        before = u <= 0.0
+        return np.where(before, 0.0, z), np.where(before, 0.0, zd)
+
+    def at_many(self, t: FloatArray) -> FloatArray:
+        u = t * self._rate
+        zf, zfd = self._eval_many(u)
+        zr, zrd = self._eval_many(u - self._delay_nodes)
+        return np.stack([zf, zfd, zr, zrd], axis=1)
 
     def breakpoints(self) -> list[float]:
         return []
