@@ -115,7 +115,7 @@ def sprint_canframe(msg: can.Message, sep: bool = False) -> str:
         if sep and length:
             out += "."
     data = bytes(msg.data[:length])
-    return out + ("." if sep else "").join(f"{b:02X}" for b in data)
+    return out + (data.hex(".") if sep else data.hex()).upper()
 
 
 def sprint_long_canframe(msg: can.Message, view: int = 0) -> str:
@@ -124,32 +124,29 @@ def sprint_long_canframe(msg: can.Message, view: int = 0) -> str:
     maxdlen = _maxdlen(msg)
     length = _frame_len(msg)
     data = bytes(msg.data[:length])
-    buf = [" "] * 15  # memset(buf, ' ', 15)
 
-    def put(at: int, text: str) -> None:
-        buf[at : at + len(text)] = list(text)
-
+    # memset(buf, ' ', 15), the id at buf[0] (buf[5] for indented SFF), the length after it
     if cid & CAN_ERR_FLAG:
-        put(0, f"{cid & (CAN_ERR_MASK | CAN_ERR_FLAG):08X}")
-        offset = 10
+        out = f"{cid & (CAN_ERR_MASK | CAN_ERR_FLAG):08X}  "
     elif cid & CAN_EFF_FLAG:
-        put(0, f"{cid & CAN_EFF_MASK:08X}")
-        offset = 10
+        out = f"{cid & CAN_EFF_MASK:08X}  "
     elif view & VIEW_INDENT_SFF:
-        put(5, f"{cid & CAN_SFF_MASK:03X}")
-        offset = 10
+        out = f"     {cid & CAN_SFF_MASK:03X}  "
     else:
-        put(0, f"{cid & CAN_SFF_MASK:03X}")
-        offset = 5
-
+        out = f"{cid & CAN_SFF_MASK:03X}  "
     if maxdlen == CAN_MAX_DLEN:
-        put(offset + 1, f"[{length}]")
+        out += f" [{length}] "
         if cid & CAN_RTR_FLAG:
-            return "".join(buf[: offset + 5]) + " remote request"
+            return out + " remote request"
     else:
-        put(offset, f"[{length // 10}{length % 10}]")
-    offset += 5
-    out = "".join(buf[:offset])
+        out += f"[{length // 10}{length % 10}] "
+
+    if not view & (VIEW_SWAP | VIEW_BINARY):  # the common case, in one call
+        if length:
+            out += " " + data.hex(" ").upper()
+        if length <= CAN_MAX_DLEN and (cid & CAN_ERR_FLAG or view & VIEW_ASCII):
+            out += _ascii_or_error(cid, data, view, 3)
+        return out
 
     order = range(length - 1, -1, -1) if view & VIEW_SWAP else range(length)
     dlen = 9 if view & VIEW_BINARY else 3
@@ -159,14 +156,20 @@ def sprint_long_canframe(msg: can.Message, view: int = 0) -> str:
 
     if length > CAN_MAX_DLEN:
         return out
+    return out + _ascii_or_error(cid, data, view, dlen)
+
+
+def _ascii_or_error(cid: int, data: bytes, view: int, dlen: int) -> str:
+    """The ERRORFRAME marker or the ``-a`` column, at a fixed column behind <= 8 data bytes."""
+    length = len(data)
     if cid & CAN_ERR_FLAG:
-        out += "ERRORFRAME".rjust(dlen * (8 - length) + 13)
-    elif view & VIEW_ASCII:
-        quote = "`" if view & VIEW_SWAP else "'"
-        out += quote.rjust(dlen * (8 - length) + 4)
-        out += "".join(chr(data[i]) if 0x1F < data[i] < 0x7F else "." for i in order)
-        out += quote
-    return out
+        return "ERRORFRAME".rjust(dlen * (8 - length) + 13)
+    if not view & VIEW_ASCII:
+        return ""
+    quote = "`" if view & VIEW_SWAP else "'"
+    order = range(length - 1, -1, -1) if view & VIEW_SWAP else range(length)
+    text = "".join(chr(data[i]) if 0x1F < data[i] < 0x7F else "." for i in order)
+    return quote.rjust(dlen * (8 - length) + 4) + text + quote
 
 
 def format_timestamp(ts_mode: str | None, tv: Timeval, ref: Timeval | None = None) -> str:
