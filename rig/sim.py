@@ -100,6 +100,12 @@ def simulate_continuous(scenario: Scenario) -> tuple[Record, Record]:
 
     Integration restarts at every time where the road or the reference loses smoothness.
     """
+    act = scenario.actuator
+    if scenario.delay_ticks or act.lag_tau or act.force_resolution:
+        raise RigError(
+            "impl continuous is the ideal law: it has no ticks to delay and no actuator lag or "
+            "force resolution; use --impl zoh (or hil) for delay_ticks, lag_tau, force_resolution"
+        )
     dt = scenario.dt
     n = scenario.n_ticks
     grid = np.arange(n) * dt

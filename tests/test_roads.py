@@ -52,6 +52,13 @@ def test_periodic_eq_62_same_on_both_wheels() -> None:
     assert zfd == pytest.approx((road.at(t + h)[0] - road.at(t - h)[0]) / (2 * h), rel=1e-6)
 
 
+@pytest.mark.parametrize("kind", ["flat", "bump", "periodic", "random"])
+def test_at_many_gives_the_same_floats_as_at(kind: str) -> None:
+    road = make_road(P, V, 4.0, kind=kind)
+    t = np.arange(0, 4000, dtype=np.float64) * 0.001 + 0.0004
+    assert np.array_equal(road.at_many(t), np.array([road.at(float(x)) for x in t]))
+
+
 def test_flat() -> None:
     assert make_road(P, V, kind="flat").at(3.0) == (0.0, 0.0, 0.0, 0.0)
 

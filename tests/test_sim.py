@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from rig.cli.main import main
+from rig.errors import RigError
 from rig.params import ActuatorParams
 from rig.plant import Plant
 from rig.roads import make_road
@@ -103,6 +104,14 @@ def test_zoh_delay_ticks_and_saturation() -> None:
     m = compute_metrics(plant, ecu, tight)
     assert m["saturated_ticks"] > 0 and m["peak_force_front"] == pytest.approx(1000.0)
     assert np.max(np.abs(ecu["uf_demand"])) > 1000.0
+
+
+def test_continuous_refuses_what_it_cannot_model() -> None:
+    sc = Scenario(impl="continuous", duration=0.1)
+    with pytest.raises(RigError, match="zoh"):
+        simulate(sc.replace(delay_ticks=1))
+    with pytest.raises(RigError, match="zoh"):
+        simulate(sc.replace(actuator=ActuatorParams(lag_tau=0.01)))
 
 
 def test_hil_matches_zoh_within_the_codecs_resolution() -> None:
