@@ -444,7 +444,9 @@ def run(
     stamp = fetch(verbose)
     cache = cache_dir()
     cwd = str(Path(cwd or os.getcwd()).resolve())
-    rw_paths = [str(REPO)]
+    # Read-write hostfs mounts, made after the guest's tmpfs /tmp: they also bring back host
+    # paths under /tmp (a clone or a cache there). The cache holds the modules the guest loads.
+    rw_paths = [str(REPO), str(cache)]
     if not (cwd + "/").startswith(str(REPO) + "/"):
         rw_paths.append(cwd)
     for p in rw or []:
@@ -459,7 +461,7 @@ def run(
         "cmd": cmd,
         "cwd": cwd,
         "env": _default_env(),
-        "rw": list(dict.fromkeys(rw_paths + [str(rundir)])),
+        "rw": sorted(dict.fromkeys(rw_paths + [str(rundir)]), key=lambda p: (p.count("/"), p)),
         "modules": stamp["modules"],
         "status_file": str(rundir / "status"),
         "console_is_tty": sys.stdout.isatty(),
