@@ -6,7 +6,8 @@ Both are measured in the same run, on the same plant and ECU records (``rig.sim`
 available, else ``rig.recording.synthetic_run``), writing ``.rrd`` files to a temporary folder.
 "wall" is the caller's time (what the 1 kHz loop pays), "cpu" is the process CPU time including
 rerun's background batcher and file-writer threads, both divided by the number of ticks; the
-recorder figures include opening the recording (blueprint) and closing it (footer).
+one-off open (blueprint) and close (footer) and the longest single ``flush()`` call (the stall a
+real-time loop sees: a batch's sends are lumpy, ~35 µs per entity) are reported apart.
 The baseline logs each tick's plant record as one 24-value ``Scalars`` and the ECU record as one
 13-value ``Scalars`` (one ``rr.log`` per tick per process, no half car).
 """
@@ -52,12 +53,18 @@ def recorder_cost(
     w0 = time.perf_counter()
     rec = RunRecorder(f"bench-{every}-{batch_ticks}", role, folder, batch_ticks=batch_ticks)
     w1, c1 = time.perf_counter(), time.process_time()
+    calls = []
     for start in range(0, n, every):
+        f0 = time.perf_counter()
         rec.flush(record, start, min(start + every, n))
+        calls.append(time.perf_counter() - f0)
+    sends = sorted(calls)[-max(1, n // batch_ticks) :]  # the calls that sent a batch
     w2, c2 = time.perf_counter(), time.process_time()
     rec.close()
     w3 = time.perf_counter()
     return {
+        "send_ms_p50": 1e3 * float(np.median(sends)),
+        "max_flush_ms": 1e3 * max(calls),
         "open_ms": 1e3 * (w1 - w0),
         "wall_us_per_tick": 1e6 * (w2 - w1) / n,
         "cpu_us_per_tick": 1e6 * (c2 - c1) / n,
@@ -82,6 +89,8 @@ def per_tick_log_cost(folder: Path, role: str, record: Record) -> dict[str, floa
     stream.disconnect()
     w3 = time.perf_counter()
     return {
+        "send_ms_p50": float("nan"),
+        "max_flush_ms": float("nan"),
         "open_ms": 1e3 * (w1 - w0),
         "wall_us_per_tick": 1e6 * (w2 - w1) / n,
         "cpu_us_per_tick": 1e6 * (c2 - c1) / n,
@@ -135,11 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_rerun: {n} ticks from {source}, rerun-sdk {rr.__version__}, "
           f"median of {args.repeat}")  # fmt: skip
     print("  per process; µs per tick while logging (wall = caller, cpu = all threads), plus the")
-    print("  one-off open (blueprint) and close (footer) in ms")
+    print("  one-off open (blueprint) and close (footer) in ms, and the flush() calls that send")
     for name, row in out.items():
         print(
             f"  {name:44s} wall {row['wall_us_per_tick']:6.2f}  cpu {row['cpu_us_per_tick']:6.2f}"
             f"  open {row['open_ms']:5.1f}  close {row['close_ms']:5.1f}"
+            f"  batch send p50 {row['send_ms_p50']:5.2f} max {row['max_flush_ms']:5.2f} ms"
         )
     for role, r in ratio.items():
         print(f"  {role}: one rr.log per tick costs {r:.1f}x the default recorder (wall)")
