@@ -8,6 +8,7 @@ absolute times drift from run to run). Target: one simulated second of zoh well 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -109,7 +110,7 @@ def main() -> int:
     zoh: dict[str, float] = {}
     for road in ("flat", "bump", "random"):
         sc = Scenario(road=road, case="II", controller="qlf", duration=secs, impl="zoh")
-        zoh[road] = cpu(lambda sc=sc: simulate(sc)) / secs * 1e3  # ms per simulated s
+        zoh[road] = cpu(functools.partial(simulate, sc)) / secs * 1e3  # ms per simulated s
         verdict = "OK" if zoh[road] < TARGET_MS else "OVER"
         print(f"  zoh, QLF, {road:<6}: {zoh[road]:6.2f} ms CPU per simulated s "
               f"(target < {TARGET_MS:g} ms: {verdict})")  # fmt: skip
@@ -117,9 +118,9 @@ def main() -> int:
     assert np.allclose(float_steps(200, "bump"), numpy_steps(200, "bump"), rtol=1e-9, atol=1e-12)
     per = {}
     for road in ("flat", "random"):
-        per[f"float/{road}"] = cpu(lambda r=road: float_steps(n, r)) / n * 1e6
-        per[f"numpy/{road}"] = cpu(lambda r=road: numpy_steps(n, r)) / n * 1e6
-    per["controller"] = cpu(lambda: controller_steps(n)) / n * 1e6
+        per[f"float/{road}"] = cpu(functools.partial(float_steps, n, road)) / n * 1e6
+        per[f"numpy/{road}"] = cpu(functools.partial(numpy_steps, n, road)) / n * 1e6
+    per["controller"] = cpu(functools.partial(controller_steps, n)) / n * 1e6
     print(f"  RK4 step, 1 ms, {n} steps (same results checked):")
     for road in ("flat", "random"):
         f, p = per[f"float/{road}"], per[f"numpy/{road}"]
