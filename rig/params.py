@@ -1,7 +1,7 @@
 """Typed, frozen parameters of the plant side: vehicle (Table 1), roads (section 4), actuators.
 
-Every value carries its unit and its source in the paper (Pang, Zhang & Xu 2019) or in
-docs/../shared/notes/paper.md where the paper's print is garbled.
+Every value carries its unit and its source in the paper (Pang, Zhang & Xu 2019), with the
+printed typos settled as in notes/paper.md.
 """
 
 from __future__ import annotations
