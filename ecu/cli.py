@@ -62,7 +62,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     bus = open_bus(args.bus, fd=True, can_filters=filters)
-    print(f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True)
+    print(
+        f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True
+    )
     try:
         end = run_ecu(
             core, bus, stale_s=args.stale_ms / 1e3, idle_exit_s=args.idle_exit,
@@ -72,7 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         bus.shutdown()
         if args.record is not None:
             args.record.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(args.record, **core.record())
+            np.savez(args.record, **core.record())  # type: ignore[arg-type]
     c = core.counters
     stats = {
         "exit": end.reason,

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from ecu.controllers import Controller, Diagnostics, Measurement
+from ecu.controllers import BarrierViolation, Command, Controller, Diagnostics, Measurement
 from rig.codec import Codec, E2EStatus
 from rig.errors import RigError
 
@@ -23,9 +23,10 @@ RIG_STATUS = "RIG_Status"
 
 #: ECU_Status.Controller / .State values (VAL_ tables of the DBC).
 CONTROLLER_CODES = {"passive": 0, "blf": 1, "qlf": 2}
-STATE_INIT, STATE_RUN, STATE_STALE, STATE_E2E = 0, 1, 2, 3
+STATE_INIT, STATE_RUN, STATE_STALE, STATE_E2E, STATE_LAW = 0, 1, 2, 3, 4
 #: RIG_Status.State "done": the run is over, the ECU may stop.
 RIG_STATE_INIT, RIG_STATE_DONE = 0, 3
+RIG_MODE_REALTIME = 1
 
 #: Fields of the ECU record: the answered tick, its time and the controller's diagnostics.
 RECORD_FIELDS: tuple[str, ...] = ("tick", "t", *Diagnostics._fields)
@@ -68,6 +69,9 @@ class EcuCore:
         self.sensor_id = self._sensors.frame_id
         self.state = STATE_INIT
         self.done = False
+        #: RIG_Status.Mode: 0 lockstep, 1 real time. In lockstep the plant owns all timing, so
+        #: wall-clock silence means a busy plant, not a stale stream (no fail-safe from it).
+        self.plant_realtime = True
         self.counters = EcuCounters()
         #: One row per answered tick: (tick, t, *Diagnostics) - the ECU record.
         self.rows: list[tuple[float, ...]] = []
@@ -80,6 +84,7 @@ class EcuCore:
         if fid == self.codec[RIG_STATUS].frame_id and not msg.is_extended_id:
             status, values = self.codec[RIG_STATUS].decode(msg.data)
             if status.accepted:
+                self.plant_realtime = int(values["Mode"]) == RIG_MODE_REALTIME
                 state = int(values["State"])
                 if state == RIG_STATE_DONE:
                     self.done = True
@@ -104,7 +109,13 @@ class EcuCore:
         tick = int(values["Tick"])
         y = Measurement(*(values[name] for name in STATE_SIGNALS))
         t = tick * self.dt
-        cmd = self.controller.step(y, t)
+        try:
+            cmd = self.controller.step(y, t)
+        except BarrierViolation:
+            # BLF is undefined on/over its barrier: the ECU's safe state is zero force
+            cmd = Command(0.0, 0.0)
+            c.failsafe_answers += 1
+            self.state = STATE_LAW
         self.rows.append((tick, t, *self.controller.diag))
         out = [self.actuator_message(tick, cmd.uf, cmd.ur)]
         if tick % self.status_every == 0:

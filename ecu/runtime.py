@@ -1,8 +1,8 @@
 """The ECU process loop: react to frames from the bus, answer through ``EcuCore``.
 
 The ECU owns no clock of its own: it answers each sensor frame at once. It only watches the
-wall clock to notice a silent plant: after ``stale_s`` it commands zero force (fail-safe), and
-after ``idle_exit_s`` it ends, so stopping the plant ends the ECU.
+wall clock to notice a silent plant: in real-time mode, after ``stale_s`` it commands zero force
+(fail-safe); in any mode, after ``idle_exit_s`` it ends, so stopping the plant ends the ECU.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def run_ecu(
                         for out in core.stale():
                             send(out)
                         return EcuExit("plant silent", f"no sensor frame for {silent:.1f} s")
-                    if silent >= stale_s:
+                    if silent >= stale_s and core.plant_realtime:
                         for out in core.stale():
                             send(out)
                 continue

@@ -105,7 +105,8 @@ class Capture:
             append(msg)
             if msg.arbitration_id == status_id and len(msg.data) == status.length:
                 # RIG_Status.SimTime for the progress bar (100 Hz: cantools is cheap enough)
-                self.sim_time = float(status.decode(msg.data, decode_choices=False)["SimTime"])
+                values = status.decode(bytes(msg.data), decode_choices=False)
+                self.sim_time = float(values["SimTime"])  # type: ignore[call-overload, arg-type]
 
     def stop(self) -> None:
         time.sleep(0.05)  # the last frames in flight
@@ -259,8 +260,8 @@ def launch(
             if p.poll() is None:
                 p.kill()
                 p.wait()
-        for log in logs:
-            log.close()
+        for f in logs:
+            f.close()
         if capture is not None:
             capture.stop()
         for s, h in old_handlers.items():
@@ -300,7 +301,11 @@ def _finish(
     if plant_rec["t"].size == 0:
         raise RigError(f"the plant recorded no tick: see {folder / 'plant.log'}")
     summary = make_summary("hil", scenario, plant_rec, ecu_rec, timing=timing, bus=bus)
-    summary["run"] = {"folder": str(folder), "mode": opts.mode, "bus": bus["spec"] if bus else opts.bus}
+    summary["run"] = {
+        "folder": str(folder),
+        "mode": opts.mode,
+        "bus": bus["spec"] if bus else opts.bus,
+    }
     for name, p in procs.items():
         if p.returncode != 0:
             problems.append(f"{name} exited with status {p.returncode} (see {name}.log)")

@@ -25,13 +25,58 @@ from rig.errors import RigError
 from rig.plant import Plant
 from rig.roads import make_road
 from rig.scenario import CASES, Scenario
-from rig.summary import PLANT_FIELDS, Record, record_from_rows
+from rig.summary import PLANT_FIELDS, FloatArray, Record, record_from_rows
 
 #: Default fail-safe timeout: ticks without a fresh valid actuator frame before zero force.
 DEFAULT_TIMEOUT_TICKS = 5
 #: RIG_Status.State values (VAL_ table of the DBC).
 RIG_INIT, RIG_RUN, RIG_FAILSAFE, RIG_DONE = 0, 1, 2, 3
 MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected by the plant for ``start_s <= t < end_s`` of simulated time.
+
+    ``drop`` removes the frames of ``frame`` (the plant's own sensor frames before sending,
+    or actuator frames on reception); ``corrupt`` flips one payload bit (so E2E sees a CRC error).
+    """
+
+    kind: str  # drop | corrupt
+    frame: str  # DBC frame name
+    start_s: float
+    end_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``KIND:FRAME:START-END`` (simulated seconds), e.g. ``drop:ECU_Actuator:2-2.5``."""
+        try:
+            kind, frame, window = text.split(":")
+            start, end = (float(v) for v in window.split("-"))
+        except ValueError:
+            raise RigError(
+                f"bad fault {text!r}: use KIND:FRAME:START-END, e.g. drop:ECU_Actuator:2.0-2.5"
+            ) from None
+        if kind not in ("drop", "corrupt"):
+            raise RigError(f"bad fault {text!r}: KIND is drop or corrupt")
+        if frame not in (SENSORS, ACTUATOR):
+            raise RigError(f"bad fault {text!r}: FRAME is {SENSORS} or {ACTUATOR}")
+        if not end > start >= 0:
+            raise RigError(f"bad fault {text!r}: the window needs 0 <= START < END")
+        return cls(kind, frame, start, end)
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.end_s
+
+
+def _corrupted(msg: can.Message) -> can.Message:
+    data = bytearray(msg.data)
+    data[-1] ^= 0x01
+    return can.Message(
+        timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
+        bitrate_switch=msg.bitrate_switch, data=bytes(data),
+    )  # fmt: skip
 
 
 @dataclass
@@ -46,6 +91,7 @@ class HealthCounters:
     actuator_errors: int = 0  # actuator frames rejected by E2E / length checks
     late_answers: int = 0  # valid actuator frames answering an older tick
     late_ticks: int = 0  # real time: ticks started late (set by the runner)
+    injected: int = 0  # frames dropped or corrupted by injected faults
 
 
 class PlantLoop:
@@ -58,6 +104,7 @@ class PlantLoop:
         *,
         mode: str = "lockstep",
         timeout_ticks: int = DEFAULT_TIMEOUT_TICKS,
+        faults: tuple[Fault, ...] = (),
     ) -> None:
         if mode not in MODES:
             raise RigError(f"mode {mode!r} is not valid: use lockstep or realtime")
@@ -73,6 +120,11 @@ class PlantLoop:
         self.codec = codec
         self.mode = mode
         self.timeout_ticks = timeout_ticks
+        self.faults = faults
+        #: False when tick k's sensor frame was dropped by a fault: no answer can come.
+        self.expect_answer = True
+        #: Set when tick k's answer came but failed its checks: nothing better will come.
+        self.answer_invalid = False
         self.n_ticks = scenario.n_ticks
         self.dt = scenario.dt
         self.plant = Plant(
@@ -103,10 +155,28 @@ class PlantLoop:
         x = self.plant.state
         values = dict(zip(STATE_SIGNALS, x, strict=True))
         values["Tick"] = k
-        out = [self._sensors.message_for(values)]
+        sensors = self._sensors.message_for(values)
+        self.expect_answer = True
+        self.answer_invalid = False
+        fault = self._fault(SENSORS, k)
+        if fault == "drop":
+            self.expect_answer = False
+            out = []
+        else:
+            out = [_corrupted(sensors) if fault == "corrupt" else sensors]
         if k % self.status_every == 0:
             out.append(self.status_message(k, RIG_FAILSAFE if self.failsafe else RIG_RUN))
         return out
+
+    def _fault(self, frame: str, k: int) -> str | None:
+        if not self.faults:
+            return None
+        t = k * self.dt
+        for f in self.faults:
+            if f.frame == frame and f.active(t):
+                self.health.injected += 1
+                return f.kind
+        return None
 
     def status_message(self, k: int, state: int) -> can.Message:
         h = self.health
@@ -133,9 +203,13 @@ class PlantLoop:
         rx = self._actuator_rx
         if msg.arbitration_id != rx.frame_id or msg.is_extended_id:
             return False  # other traffic on the bus does not concern the plant
-        status, values = rx.decode(msg.data)
+        fault = self._fault(ACTUATOR, k)
+        if fault == "drop":
+            return False
+        status, values = rx.decode(_corrupted(msg).data if fault == "corrupt" else msg.data)
         if not status.accepted:
             self.health.actuator_errors += 1
+            self.answer_invalid = True
             return False
         self.command = (values["ForceFront"], values["ForceRear"])
         if int(values["TickEcho"]) == k & 0xFFFF:
@@ -172,9 +246,9 @@ class PlantLoop:
             + (cmd_f, cmd_r, uf, ur, 1.0 if fresh else 0.0)
         )
 
-    def record(self) -> dict[str, object]:
+    def record(self) -> dict[str, FloatArray]:
         """The plant record (architecture.md) of the ticks run so far."""
-        return record_from_rows(PLANT_FIELDS, self.rows)  # type: ignore[return-value]
+        return record_from_rows(PLANT_FIELDS, self.rows)
 
 
 def make_ecu_core(scenario: Scenario, codec: Codec) -> EcuCore:
@@ -182,7 +256,10 @@ def make_ecu_core(scenario: Scenario, codec: Codec) -> EcuCore:
     from rig.sim import controller_params
 
     ctrl = make_controller(
-        scenario.controller, scenario.case, controller_params(scenario), cycle_time_s(codec, SENSORS)
+        scenario.controller,
+        scenario.case,
+        controller_params(scenario),
+        cycle_time_s(codec, SENSORS),
     )
     return EcuCore(ctrl, scenario.controller, codec)
 
@@ -200,4 +277,4 @@ def simulate_offline_hil(scenario: Scenario) -> tuple[Record, Record]:
         loop.finish_tick(k, fresh)
     for msg in loop.end_messages():
         ecu.on_message(msg)
-    return loop.record(), ecu.record()  # type: ignore[return-value]
+    return loop.record(), ecu.record()

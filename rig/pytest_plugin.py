@@ -1,11 +1,210 @@
-"""canrig's pytest plugin (entry point ``pytest11``): HIL fixtures, options and markers."""
+"""canrig's pytest plugin (entry point ``pytest11``): HIL fixtures, options and markers.
+
+Fixtures (each tears down its processes and sockets, also when the test fails):
+- ``canrig_bus``: a fresh bus spec: a private user-space bus by default, ``socketcan:vcan0``
+  with ``--canrig-bus socketcan:vcan0`` or inside the UML guest (``CANRIG_IN_UML=1``);
+- ``can_client``: a python-can bus (CAN FD) on it;
+- ``rig_processes``: ``start_ecu(...)`` / ``start_plant(...)`` factories of real processes;
+- ``hil_run``: a factory running a whole scenario (bus, plant and ECU processes) that returns
+  a ``HilRun`` (summary, capture path, recording paths, records).
+Helpers for the checks themselves are in ``rig.testing``.
+"""
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
 import pytest
+
+from rig.testing import Proc, start_process
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    g = parser.getgroup("canrig", "canrig HIL rig")
+    g.addoption("--canrig-bus", default=None,
+                help="bus for HIL fixtures: rigbus (private user-space bus, default) or "
+                     "socketcan:vcan0 (default inside the UML guest)")  # fmt: skip
+    g.addoption("--canrig-mode", default="lockstep", choices=("lockstep", "realtime"),
+                help="timing mode of hil_run (default lockstep)")  # fmt: skip
+    g.addoption("--canrig-keep", action="store_true",
+                help="keep the run folders of failed tests under ./canrig-runs/")  # fmt: skip
 
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "socketcan: needs a real SocketCAN vcan0")
     config.addinivalue_line("markers", "realtime: runs on the wall clock at 1 kHz")
     config.addinivalue_line("markers", "slow: takes more than a few seconds")
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    report = yield
+    setattr(item, f"canrig_rep_{report.when}", report)
+    return report
+
+
+def _failed(request: pytest.FixtureRequest) -> bool:
+    rep = getattr(request.node, "canrig_rep_call", None)
+    return bool(rep is not None and rep.failed)
+
+
+@pytest.fixture
+def canrig_workdir(request: pytest.FixtureRequest) -> Iterator[Path]:
+    """A short private folder (Unix socket paths must stay under 108 bytes)."""
+    path = Path(tempfile.mkdtemp(prefix="canrig-"))
+    yield path
+    if _failed(request) and request.config.getoption("--canrig-keep"):
+        dest = Path("canrig-runs") / request.node.name
+        shutil.rmtree(dest, ignore_errors=True)
+        shutil.copytree(path, dest, ignore=shutil.ignore_patterns("*.sock"))
+        print(f"canrig: kept the run folder of {request.node.nodeid} in {dest}")
+    shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture
+def canrig_bus(request: pytest.FixtureRequest, canrig_workdir: Path) -> Iterator[str]:
+    """A fresh bus spec for one test."""
+    from rig.bus.spec import ensure_server
+
+    choice = request.config.getoption("--canrig-bus")
+    if choice is None:
+        choice = "socketcan:vcan0" if os.environ.get("CANRIG_IN_UML") == "1" else "rigbus"
+    if choice.startswith("socketcan"):
+        yield choice
+        return
+    if choice != "rigbus":
+        yield choice
+        return
+    path = canrig_workdir / "bus.sock"
+    handle = ensure_server(str(path))
+    try:
+        yield f"rigbus:{path}"
+    finally:
+        if handle is not None:
+            handle.stop()
+
+
+@pytest.fixture
+def can_client(canrig_bus: str) -> Iterator[can.BusABC]:
+    """A python-can client (CAN FD) on the test's bus."""
+    from rig.bus.spec import open_bus
+
+    bus = open_bus(canrig_bus, fd=True)
+    try:
+        yield bus
+    finally:
+        bus.shutdown()
+
+
+class RigProcesses:
+    """Factories for the rig's processes on one bus; all are stopped at teardown."""
+
+    def __init__(self, bus: str, folder: Path) -> None:
+        self.bus = bus
+        self.folder = folder
+        self.procs: list[Proc] = []
+
+    def start_ecu(self, controller: str = "qlf", case: str = "II", *extra: str) -> Proc:
+        args = ["ecu.cli", "run", "--bus", self.bus, "--controller", controller, "--case", case,
+                "--record", str(self.folder / "ecu_record.npz"),
+                "--stats", str(self.folder / "ecu.json"), *extra]  # fmt: skip
+        proc = start_process("ecu", args, self.folder)
+        self.procs.append(proc)
+        return proc
+
+    def start_plant(self, *extra: str, **scenario: Any) -> Proc:
+        args = ["rig.cli.main", "plant", "--bus", self.bus, "--out", str(self.folder)]
+        for key, value in scenario.items():
+            args += [f"--{key.replace('_', '-')}", str(value)]
+        proc = start_process("plant", [*args, *extra], self.folder)
+        self.procs.append(proc)
+        return proc
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.procs):
+            proc.stop()
+
+
+@pytest.fixture
+def rig_processes(canrig_bus: str, canrig_workdir: Path) -> Iterator[RigProcesses]:
+    procs = RigProcesses(canrig_bus, canrig_workdir / "procs")
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+@dataclass
+class HilRun:
+    """What a whole HIL run left: its folder, run summary, capture and recordings."""
+
+    folder: Path
+    summary: dict[str, Any]
+    healthy: bool
+    problems: list[str]
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return dict(self.summary["metrics"])
+
+    @property
+    def timing(self) -> dict[str, Any]:
+        return dict(self.summary["timing"] or {})
+
+    @property
+    def capture(self) -> Path:
+        return self.folder / "capture.log"
+
+    @property
+    def recordings(self) -> list[Path]:
+        return sorted(self.folder.glob("*.rrd"))
+
+    def plant_record(self) -> dict[str, np.ndarray]:
+        with np.load(self.folder / "plant_record.npz") as d:
+            return {k: np.array(d[k]) for k in d.files}
+
+    def ecu_record(self) -> dict[str, np.ndarray]:
+        with np.load(self.folder / "ecu_record.npz") as d:
+            return {k: np.array(d[k]) for k in d.files}
+
+
+HilRunner = Callable[..., HilRun]
+
+
+@pytest.fixture
+def hil_run(request: pytest.FixtureRequest, canrig_bus: str, canrig_workdir: Path) -> HilRunner:
+    """``hil_run(road=..., case=..., controller=..., duration=..., mode=..., faults=[...],
+    on_started=callback(procs)) -> HilRun``: one scenario over the test's bus."""
+    from rig.launcher import LaunchOptions, launch
+    from rig.loop import Fault
+    from rig.scenario import Scenario
+
+    count = {"n": 0}
+
+    def run(
+        *, mode: str | None = None, faults: tuple[str, ...] | list[str] = (),
+        timeout_ticks: int = 5, capture: bool = True, rerun: bool = False,
+        on_started: Callable[[dict[str, Any]], None] | None = None, **scenario: Any,
+    ) -> HilRun:  # fmt: skip
+        for f in faults:
+            Fault.parse(f)
+        sc = Scenario().replace(impl="hil", **scenario)
+        opts = LaunchOptions(
+            bus=canrig_bus, mode=mode or request.config.getoption("--canrig-mode"),
+            timeout_ticks=timeout_ticks, capture=capture, rerun=rerun, progress=False,
+            extra_plant_args=[a for f in faults for a in ("--fault", f)],
+        )  # fmt: skip
+        count["n"] += 1
+        folder = canrig_workdir / f"run{count['n']}-{sc.road}-{sc.case}-{sc.controller}"
+        result = launch(sc, folder, opts, on_started=on_started)
+        return HilRun(result.folder, result.summary, result.healthy, result.problems)
+
+    return run

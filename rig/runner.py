@@ -77,6 +77,8 @@ class TimingReport:
                 round(h.first_failsafe_tick * loop.dt, 6) if h.first_failsafe_tick >= 0 else None
             ),
             "timeout_ticks": loop.timeout_ticks,
+            "injected_faults": [f.__dict__ for f in loop.faults],
+            "injected_frames": h.injected,
             "interrupted": self.interrupted,
         }
         out["lateness_us"] = _percentiles(self.lateness_us) if self.mode == "realtime" else None
@@ -166,7 +168,8 @@ def run_plant(
                     loop.health.late_ticks = rep.late_ticks
                     if late >= dt:
                         rep.overruns += 1
-                answer_by = max(deadline + budget, now + 50e-6)
+                # a late (catching-up) tick still gives the ECU its budget to answer
+                answer_by = max(deadline, now) + budget
             else:
                 now = perf()
                 wait = LOCKSTEP_ANSWER_TIMEOUT_S if not loop.degraded else DEGRADED_WAIT_S
@@ -174,15 +177,20 @@ def run_plant(
             for msg in loop.begin_tick(k):
                 send(msg)
             sent = perf()
+            if not loop.expect_answer:
+                answer_by = min(answer_by, sent + (budget if realtime else DEGRADED_WAIT_S))
             fresh = False
             while (remaining := answer_by - perf()) > 0:
-                msg = recv(timeout=remaining)
-                if msg is None:
+                got = recv(timeout=remaining)
+                if got is None:
                     break
+                msg = got
                 if offer(msg, k):
                     fresh = True
                     latency.append((perf() - sent) * 1e6)
                     break
+                if loop.answer_invalid:
+                    break  # the answer came but failed E2E: hold the last command
             loop.finish_tick(k, fresh)
             if on_tick is not None:
                 on_tick(k)

@@ -40,11 +40,15 @@ def add_subparser(subparsers: Any) -> None:
         "launch", help="run a HIL scenario: bus, plant and ECU processes", description=__doc__
     )
     add_scenario_arguments(p, impl=False)
-    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) | realtime")
+    p.add_argument(
+        "--mode", choices=MODES, default="lockstep", help="lockstep (default) | realtime"
+    )
     p.add_argument("--bus", default="auto", help="auto (default), rigbus[:PATH], socketcan:vcan0")
     p.add_argument("--dbc", default=None, help="communication matrix (default dbc/canrig.dbc)")
     p.add_argument("--timeout-ticks", type=int_at_least(1), default=DEFAULT_TIMEOUT_TICKS,
                    help="plant fail-safe timeout in ticks (default 5)")  # fmt: skip
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:FRAME:START-END",
+                   help="plant-side fault injection, e.g. drop:ECU_Actuator:2.0-2.5")  # fmt: skip
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<name>)")
     p.add_argument("--no-capture", action="store_true", help="no candump capture.log")
     p.add_argument("--all", action="store_true", help="the paper's roads x cases x controllers")
@@ -89,7 +93,11 @@ def format_run(summary: dict[str, Any]) -> str:
             f"E2E errors {b['e2e_errors']}"
         )
     h = summary.get("health", {})
-    lines.append("  healthy: yes" if h.get("healthy") else f"  healthy: NO: {'; '.join(h.get('problems', []))}")
+    lines.append(
+        "  healthy: yes"
+        if h.get("healthy")
+        else f"  healthy: NO: {'; '.join(h.get('problems', []))}"
+    )
     lines.append(f"  run folder: {summary['run']['folder']}")
     return "\n".join(lines)
 
@@ -102,7 +110,11 @@ def matrix_table(rows: list[dict[str, Any]]) -> str:
         sc, m = s["scenario"], s["metrics"]
         cells = [fmt.format(m[k]) for k, _, fmt in TABLE]
         healthy = "yes" if s["health"]["healthy"] else "NO"
-        lines.append(f"| {sc['road']} | {sc['case']} | {sc['controller']} | " + " | ".join(cells) + f" | {healthy} |")
+        lines.append(
+            f"| {sc['road']} | {sc['case']} | {sc['controller']} | "
+            + " | ".join(cells)
+            + f" | {healthy} |"
+        )
     return "\n".join(lines)
 
 
@@ -112,7 +124,12 @@ def run(args: argparse.Namespace) -> int:
     opts = LaunchOptions(
         bus=args.bus, mode=args.mode, dbc=args.dbc, timeout_ticks=args.timeout_ticks,
         capture=not args.no_capture, progress=not args.quiet,
+        extra_plant_args=[a for f in args.fault for a in ("--fault", f)],
     )  # fmt: skip
+    from rig.loop import Fault
+
+    for f in args.fault:
+        Fault.parse(f)  # a bad --fault is the user's mistake: say so before any process starts
     if args.all or args.matrix:
         base = scenario_from_args(args, impl="hil")
         if args.matrix:

@@ -13,7 +13,7 @@ import numpy as np
 
 from rig.cli._args import add_scenario_arguments, int_at_least, scenario_from_args
 from rig.errors import RigError
-from rig.loop import DEFAULT_TIMEOUT_TICKS, MODES, PlantLoop
+from rig.loop import DEFAULT_TIMEOUT_TICKS, MODES, Fault, PlantLoop
 from rig.scenario import Scenario
 
 
@@ -31,6 +31,10 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument(
         "--timeout-ticks", type=int_at_least(1), default=DEFAULT_TIMEOUT_TICKS,
         help="ticks without a fresh actuator frame before fail-safe zero force",
+    )  # fmt: skip
+    p.add_argument(
+        "--fault", action="append", default=[], metavar="KIND:FRAME:START-END",
+        help="inject a fault, e.g. drop:ECU_Actuator:2.0-2.5 or corrupt:RIG_Sensors:1-1.01",
     )  # fmt: skip
     p.add_argument("--wait-ecu", type=float, default=10.0, help="s to wait for an ECU (0: none)")
     p.add_argument("--out", type=Path, default=None, help="folder for plant_record.npz, plant.json")
@@ -54,8 +58,9 @@ def run(args: argparse.Namespace) -> int:
     from rig.runner import handshake, run_plant
 
     scenario = load_scenario(args)
+    faults = tuple(Fault.parse(f) for f in args.fault)
     loop = PlantLoop(scenario, Codec(load_dbc(args.dbc)), mode=args.mode,
-                     timeout_ticks=args.timeout_ticks)  # fmt: skip
+                     timeout_ticks=args.timeout_ticks, faults=faults)  # fmt: skip
     stop = {"sig": 0}
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -74,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         bus.shutdown()
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        np.savez(args.out / "plant_record.npz", **loop.record())
+        np.savez(args.out / "plant_record.npz", **loop.record())  # type: ignore[arg-type]
         doc = {"scenario": scenario.to_dict(), "timing": report.to_dict(loop)}
         (args.out / "plant.json").write_text(json.dumps(doc, indent=2) + "\n")
     t = report.to_dict(loop)

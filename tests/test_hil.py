@@ -1,0 +1,201 @@
+"""The HIL run: plant and ECU as separate processes over the bus (pytest plugin fixtures)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rig.scenario import Scenario
+from rig.sim import simulate
+from rig.summary import make_summary
+from rig.testing import Capture, assert_cycle_time, compare_summaries, wait_for_signal
+
+#: A representative set of road x case x controller (x delay) for lockstep == offline hil.
+REPRESENTATIVE = [
+    dict(road="bump", case="II", controller="qlf"),
+    dict(road="random", case="I", controller="blf"),
+    dict(road="periodic", case="II", controller="passive"),
+    dict(road="bump", case="I", controller="qlf", delay_ticks=2),
+]
+
+
+def offline_hil(**scenario: Any) -> dict[str, Any]:
+    sc = Scenario().replace(impl="hil", **scenario)
+    plant, ecu = simulate(sc)
+    return make_summary("sim", sc, plant, ecu)
+
+
+@pytest.mark.parametrize("scenario", REPRESENTATIVE, ids=lambda s: "-".join(map(str, s.values())))
+def test_lockstep_run_reproduces_offline_hil_exactly(
+    hil_run: Any, scenario: dict[str, Any]
+) -> None:
+    run = hil_run(duration=1.5, **scenario)
+    assert run.healthy, run.problems
+    compare_summaries(run.summary, offline_hil(duration=1.5, **scenario))  # exact
+    assert run.timing["ticks_run"] == 1500
+    assert run.timing["stale_ticks"] == 0
+
+
+def test_lockstep_records_are_bit_identical_and_capture_is_complete(hil_run: Any) -> None:
+    run = hil_run(road="bump", case="II", controller="qlf", duration=1.2)
+    sc = Scenario().replace(impl="hil", road="bump", case="II", controller="qlf", duration=1.2)
+    plant, ecu = simulate(sc)
+    got = run.plant_record()
+    for name, values in plant.items():
+        assert np.array_equal(got[name], values), name
+    assert np.array_equal(run.ecu_record()["theta1_hat"], ecu["theta1_hat"])
+    cap = Capture.read(run.capture)
+    # every sensor frame and every answer of the 1200 ticks is in the candump capture
+    assert cap.times("RIG_Sensors").size == 1200
+    assert cap.times("ECU_Actuator").size >= 1200
+    ticks = cap.signal("RIG_Sensors", "Tick")
+    assert np.array_equal(ticks, np.arange(1200))
+    zc = cap.signal("RIG_Sensors", "zc")
+    # the frames carry the plant's state, quantised by the DBC (1e-7 m)
+    assert np.max(np.abs(zc - got["zc"])) <= 0.5e-7 + 1e-12
+    assert run.summary["bus"]["e2e_errors"] == 0
+
+
+def test_killing_the_ecu_makes_the_plant_passive_within_the_timeout(
+    hil_run: Any, can_client: Any
+) -> None:
+    def killer(procs: dict[str, Any]) -> None:
+        def kill_when_running() -> None:
+            wait_for_signal(can_client, "RIG_Status", "SimTime", lambda t: t >= 0.5, timeout=30)
+            procs["ecu"].kill()
+
+        threading.Thread(target=kill_when_running, daemon=True).start()
+
+    run = hil_run(duration=2.0, timeout_ticks=5, on_started=killer)
+    t = run.timing
+    assert not run.healthy
+    assert any("fail-safe" in p for p in run.problems)
+    assert t["exit_codes"]["ecu"] == -9
+    assert t["failsafe_events"] == 1
+    rec = run.plant_record()
+    fresh = rec["fresh"]
+    last_fresh = int(np.nonzero(fresh)[0][-1])
+    # the 5th tick without a fresh answer goes passive, and it stays passive (zero force)
+    assert t["first_failsafe_tick"] == last_fresh + 5
+    assert np.all(rec["u_f"][last_fresh + 5 :] == 0.0)
+    assert np.all(rec["u_r"][last_fresh + 5 :] == 0.0)
+    assert t["ticks_run"] == 2000  # the plant finished the run on its own, passive
+
+
+def test_killing_the_plant_ends_the_ecu(rig_processes: Any, can_client: Any) -> None:
+    ecu = rig_processes.start_ecu("qlf", "II", "--idle-exit", "1.0")
+    plant = rig_processes.start_plant(duration=60)
+    wait_for_signal(can_client, "RIG_Status", "SimTime", lambda t: t >= 0.3, timeout=30)
+    plant.kill()
+    assert ecu.wait(timeout=15) == 0
+    assert "plant silent" in ecu.output()
+    stats = json.loads((rig_processes.folder / "ecu.json").read_text())
+    assert stats["exit"] == "plant silent"
+    assert stats["stale_events"] >= 1
+    assert (rig_processes.folder / "ecu_record.npz").is_file()  # its log was flushed
+
+
+def test_sigterm_of_the_plant_flushes_its_record_and_ends_the_ecu(
+    rig_processes: Any, can_client: Any
+) -> None:
+    ecu = rig_processes.start_ecu("blf", "II", "--idle-exit", "1.0")
+    plant = rig_processes.start_plant(duration=60)
+    wait_for_signal(can_client, "RIG_Status", "SimTime", lambda t: t >= 0.3, timeout=30)
+    assert plant.stop() == 128 + 15
+    doc = json.loads((rig_processes.folder / "plant.json").read_text())
+    assert doc["timing"]["interrupted"] is True
+    with np.load(rig_processes.folder / "plant_record.npz") as rec:
+        assert 300 <= rec["t"].size < 60000
+    assert ecu.wait(timeout=15) == 0
+
+
+def test_corrupted_actuator_frames_trip_the_failsafe_and_it_recovers(hil_run: Any) -> None:
+    run = hil_run(duration=1.0, faults=["corrupt:ECU_Actuator:0.5-0.51"])
+    t = run.timing
+    # 10 CRC errors, then one WRONG_SEQUENCE (the counter jumped by 11) before the resync
+    assert t["actuator_errors"] == 11
+    assert t["stale_ticks"] == 11
+    assert t["failsafe_events"] == 1
+    assert t["first_failsafe_tick"] == 504  # ticks 500..504 stale: the 5th goes passive
+    rec = run.plant_record()
+    assert np.all(rec["u_f"][504:510] == 0.0)
+    assert rec["fresh"][511] == 1.0 and rec["u_f"][511] != 0.0  # valid frames are back
+    assert not run.healthy
+
+
+def test_status_frames_keep_their_dbc_cycle_time_in_simulated_time(hil_run: Any) -> None:
+    run = hil_run(duration=1.0)
+    cap = Capture.read(run.capture)
+    running = [f["SimTime"] for f in cap.decoded("RIG_Status") if f["State"] == 1]  # not init/done
+    sim_time = np.array(running)
+    assert sim_time.size == 100
+    assert_cycle_time(sim_time, 0.010, mean_tol_s=1e-9, jitter_s=1e-9, frame="RIG_Status")
+
+
+@pytest.mark.realtime
+def test_realtime_run_reports_its_timing(hil_run: Any) -> None:
+    run = hil_run(duration=1.0, mode="realtime")
+    t = run.timing
+    assert t["mode"] == "realtime"
+    assert t["ticks_run"] == 1000
+    assert t["wall_s"] >= 0.999  # paced by the wall clock, not as fast as possible
+    late = t["lateness_us"]
+    assert late["n"] == 1000 and late["p50"] <= late["p99"] <= late["max"]
+    assert t["late_ticks"] >= t["overruns"]
+    assert t["fresh_ticks"] + t["stale_ticks"] == 1000
+
+
+def _rig(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_launch_cli_writes_the_run_folder(canrig_bus: str, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    r = _rig("launch", "--bus", canrig_bus, "--duration", "0.5", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "healthy: yes" in r.stdout
+    for name in ("summary.json", "capture.log", "plant.log", "ecu.log", "scenario.json"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) >= {"schema", "scenario", "metrics", "timing", "bus", "health"}
+    sim = _rig("sim", "--impl", "hil", "--duration", "0.5", "--json")
+    assert sim.returncode == 0, sim.stderr
+    compare_summaries(summary, json.loads(sim.stdout))
+
+
+def test_matrix_mode_writes_a_comparison_table(canrig_bus: str, tmp_path: Path) -> None:
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text('road = "bump"\ncontroller = "passive"\nduration = 0.3\n')
+    b.write_text('road = "periodic"\ncontroller = "qlf"\nduration = 0.3\n')
+    out = tmp_path / "m"
+    r = _rig(
+        "launch", "--bus", canrig_bus, "--matrix", str(a), str(b), "--out", str(out), "--quiet"
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    table = (out / "matrix.md").read_text()
+    assert "| bump | II | passive |" in table and "| periodic | II | qlf |" in table
+    assert len(json.loads((out / "matrix.json").read_text())) == 2
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--bus", "nosuchbus:x"], "bad bus spec"),
+        (["--fault", "drop:NOPE:1-2"], "bad fault"),
+        (["--scenario", "/nonexistent.toml"], "nonexistent.toml"),
+    ],
+)
+def test_launch_bad_input_is_a_clear_error(args: list[str], message: str) -> None:
+    r = _rig("launch", *args, "--quiet")
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
