@@ -516,7 +516,15 @@ def run(
         timed_out = True
         _killpg(proc)
 
+    killed_by: list[int] = []
+
+    def on_term(signum, frame):  # noqa: ARG001
+        # the guest runs in its own session: take it down with us (CI cancel, kill, hangup)
+        killed_by.append(signum)
+        _killpg(proc)
+
     old = signal.signal(signal.SIGALRM, on_alarm)
+    old_term = {s: signal.signal(s, on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
     signal.setitimer(signal.ITIMER_REAL, timeout)
     up = False
     out = sys.stdout.buffer
@@ -554,6 +562,8 @@ def run(
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
+        for s_, h in old_term.items():
+            signal.signal(s_, h)
         _killpg(proc)
         t_end = time.monotonic()
         sf = rundir / "status"
@@ -563,6 +573,9 @@ def run(
             except (ValueError, IndexError):
                 pass
         shutil.rmtree(rundir, ignore_errors=True)
+    if killed_by:
+        log(f"stopped by signal {killed_by[0]}; the guest was killed")
+        return 128 + killed_by[0]
     if timed_out:
         _print_tail(tail)
         raise UmlError(f"guest timed out after {timeout:.0f} s (use --timeout); console tail above")
