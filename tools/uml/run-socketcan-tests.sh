@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The SocketCAN suite (tests marked `socketcan`: tests/socketcan and any in examples/), run inside
+# The SocketCAN suite (tests marked `socketcan` in tests/ and examples/), run inside
 # the UML guest with a real vcan0 (tools/uml/uml.py). Prints how many SocketCAN tests ran; fails
 # if none ran, if any failed, or (with CI=true) if any was skipped.
 #   bash tools/uml/run-socketcan-tests.sh [extra pytest args]
@@ -16,7 +16,9 @@ cache="${CANRIG_UML_CACHE:-$repo/.cache/uml}"
 mkdir -p "$cache"
 junit="$(mktemp "$cache/socketcan-junit.XXXXXX.xml")"  # own file: runs may overlap
 trap 'rm -f "$junit"' EXIT
-paths=(tests/socketcan)
+# Every test marked `socketcan` in the project's test paths (tests/socketcan holds most of them;
+# collecting all of tests/ costs ~4 s in the guest but no marked test can be missed there).
+paths=(tests)
 [ -d examples ] && paths+=(examples)
 
 start=$(date +%s.%N)
