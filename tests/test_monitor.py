@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import can.interfaces.virtual as virtual
 import pytest
 
 from rig import busload
@@ -679,13 +680,14 @@ def _run_dump_with_sender(
     argv: list[str], frames: list[can.Message], channel: str, capsys: pytest.CaptureFixture[str]
 ) -> tuple[int, str]:
     """``rig dump --bus virtual:<channel> ...`` in this process, frames sent from a thread."""
-    ready = threading.Event()
 
     def sender() -> None:
         bus = can.Bus(interface="virtual", channel=channel, fd=True)
         try:
-            ready.wait(10)
-            time.sleep(0.2)  # the dump's bus is opened right after argument parsing
+            # wait (content, not timing) until the dump has joined the channel: 2 receivers
+            end = time.monotonic() + 20
+            while len(virtual.channels.get(channel, [])) < 2 and time.monotonic() < end:
+                time.sleep(0.01)
             for msg in frames:
                 bus.send(msg)
         finally:
@@ -693,11 +695,10 @@ def _run_dump_with_sender(
 
     thread = threading.Thread(target=sender)
     thread.start()
-    ready.set()
     try:
-        rc = main(["dump", "--bus", f"virtual:{channel}", "--duration", "10", *argv])
+        rc = main(["dump", "--bus", f"virtual:{channel}", "--duration", "20", *argv])
     finally:
-        thread.join(10)
+        thread.join(30)
     return rc, capsys.readouterr().out
 
 
@@ -804,14 +805,18 @@ def test_user_mistakes_exit_2_without_traceback(
 
 
 @pytest.fixture
-def rigbus(tmp_path: Path) -> Iterator[str]:
+def rigbus(tmp_path: Path) -> Iterator[BusServer]:
     srv = BusServer(tmp_path / "mon.sock", verbose=False)
     srv.start()
     thread = threading.Thread(target=srv.serve_forever, daemon=True)
     thread.start()
-    yield str(srv.path)
+    yield srv
     srv.stop()
     thread.join(10)
+
+
+def _clients(srv: BusServer) -> int:
+    return len(srv._clients)  # ready (hello done) clients of the server
 
 
 def _start_dump(path: str, *argv: str) -> subprocess.Popen[bytes]:
@@ -834,33 +839,52 @@ def _send_until(
         time.sleep(0.02)
 
 
-def test_over_rigbus_ctrl_c_flushes_log_and_prints_final_stats(rigbus: str, tmp_path: Path) -> None:
+def test_over_rigbus_ctrl_c_flushes_log_and_prints_final_stats(
+    rigbus: BusServer, tmp_path: Path
+) -> None:
     log = tmp_path / "run.log"
-    proc = _start_dump(rigbus, "--stats", "--interval", "60", "--log", str(log))
-    bus = can.Bus(interface="rigbus", channel=rigbus, fd=True)
-    try:
+    path = str(rigbus.path)
+    bus = can.Bus(interface="rigbus", channel=path, fd=True)
+    proc = _start_dump(path, "--stats", "--interval", "0.05", "--log", str(log))
+    lines: list[str] = []
+
+    def read() -> None:
         assert proc.stdout is not None
-        _send_until(bus, proc, lambda: log.exists() and log.stat().st_size > 0, limit=5)
+        for raw in proc.stdout:
+            lines.append(raw.decode())
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        end = time.monotonic() + 20  # wait for content (the dump's connection), not a time
+        while _clients(rigbus) < 2 and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.02)
         for msg in _dbc_frames(5):
             bus.send(msg)
-        _send_until(bus, proc, lambda: False, limit=0.3)
+        # a periodic table that has seen all 10 frames: the dump is inside its loop
+        end = time.monotonic() + 20
+        while time.monotonic() < end and proc.poll() is None:
+            if any(" RIG_Sensors " in x and x.split()[2] == "5" for x in list(lines)):
+                break
+            time.sleep(0.02)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        _, err = proc.communicate(timeout=20)
+        reader.join(10)
     finally:
         bus.shutdown()
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
     assert b"Traceback" not in err
-    text = out.decode()
-    assert "RIG_Sensors" in text and "bus load" in text
+    final = "".join(lines).rstrip("\n").split("\n\n")[-1]  # tables are blank-line separated
+    assert "RIG_Sensors" in final and "ECU_Actuator" in final and "bus load" in final
     ids = [m.arbitration_id for m in can.LogReader(str(log))]
     assert ids.count(0x100) == 5 and ids.count(0x110) == 5
 
 
-def test_over_rigbus_closed_stdout_ends_quietly(rigbus: str) -> None:
-    proc = _start_dump(rigbus, "-L")
-    bus = can.Bus(interface="rigbus", channel=rigbus, fd=True)
+def test_over_rigbus_closed_stdout_ends_quietly(rigbus: BusServer) -> None:
+    proc = _start_dump(str(rigbus.path), "-L")
+    bus = can.Bus(interface="rigbus", channel=str(rigbus.path), fd=True)
     try:
         assert proc.stdout is not None
         first: list[bytes] = []

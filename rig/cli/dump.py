@@ -163,15 +163,17 @@ def run(args: argparse.Namespace) -> int:
         extra=args.extra,
         names=[fallback],
     )
-    bus = _open(spec)
-    logger = None
-    try:
-        logger = _open_logger(args.log, fallback) if args.log else None
-        return _loop(args, bus, dumper, filters, db, logger, fallback, sys.stdout)
-    finally:
-        if logger is not None:
-            logger.stop()
-        bus.shutdown()
+    # from here on a Ctrl-C only ends the loop: the log is flushed, the final table shown
+    with _stop_on_signals() as stop:
+        bus = _open(spec)
+        logger = None
+        try:
+            logger = _open_logger(args.log, fallback) if args.log else None
+            return _loop(args, bus, dumper, filters, db, logger, fallback, sys.stdout, stop)
+        finally:
+            if logger is not None:
+                logger.stop()
+            bus.shutdown()
 
 
 def _loop(
@@ -183,6 +185,7 @@ def _loop(
     logger: can.io.generic.MessageWriter | None,
     fallback: str,
     out: TextIO,
+    stop: list[bool],
 ) -> int:
     from rig.codec import Codec
 
@@ -197,36 +200,35 @@ def _loop(
     next_table = start + args.interval
     seen = 0
     try:
-        with _stop_on_signals() as stop:
-            while not stop[0]:
-                now = time.monotonic()
-                if deadline is not None and now >= deadline:
-                    break
-                if stats is not None and now >= next_table:
-                    _show_table(out, stats, now - start, final=False)
-                    next_table = now + args.interval
-                timeout = 0.1 if deadline is None else max(0.0, min(0.1, deadline - now))
-                msg = bus.recv(timeout)
-                if msg is None or not filters.matches(msg):
-                    continue
-                seen += 1
-                if logger is not None:
-                    logger.on_message_received(msg)
-                if stats is not None:
-                    stats.add(msg)
-                else:
-                    line = dumper.format(msg, _display_name(msg.channel, fallback))
-                    if db is not None and args.decode:
-                        status = None
-                        if codec is not None and not msg.is_error_frame:
-                            status = codec.decode_message(msg)[0].value
-                        decoded = format_decoded(db, msg, status)
-                        if decoded:
-                            line += "\n" + decoded
-                    out.write(line + "\n")
-                    out.flush()
-                if args.count is not None and seen >= args.count:
-                    break
+        while not stop[0]:
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                break
+            if stats is not None and now >= next_table:
+                _show_table(out, stats, now - start, final=False)
+                next_table = now + args.interval
+            timeout = 0.1 if deadline is None else max(0.0, min(0.1, deadline - now))
+            msg = bus.recv(timeout)
+            if msg is None or not filters.matches(msg):
+                continue
+            seen += 1
+            if logger is not None:
+                logger.on_message_received(msg)
+            if stats is not None:
+                stats.add(msg)
+            else:
+                line = dumper.format(msg, _display_name(msg.channel, fallback))
+                if db is not None and args.decode:
+                    status = None
+                    if codec is not None and not msg.is_error_frame:
+                        status = codec.decode_message(msg)[0].value
+                    decoded = format_decoded(db, msg, status)
+                    if decoded:
+                        line += "\n" + decoded
+                out.write(line + "\n")
+                out.flush()
+            if args.count is not None and seen >= args.count:
+                break
         if stats is not None:
             _show_table(out, stats, time.monotonic() - start, final=True)
     except BrokenPipeError:
