@@ -65,6 +65,7 @@ class _Client:
     queue: deque[bytes] = field(default_factory=deque)
     inbuf: bytearray = field(default_factory=bytearray)
     writing: bool = False
+    tx_broken: bool = False  # its socket refused a send: deliver nothing more, still read it to EOF
     drops: int = 0
     frames_in: int = 0
 
@@ -295,11 +296,19 @@ class BusServer:
 
     def _read_packets(self, client: _Client) -> None:
         buf = self._buf
+        reset = False
         for _ in range(_READ_BATCH):
             try:
                 n = client.sock.recv_into(buf)
             except (BlockingIOError, InterruptedError):
+                if reset:
+                    raise EOFError from None
                 return
+            except ConnectionResetError:
+                # the peer closed with unread frames of its own; the error is reported once,
+                # and what it sent before closing is still queued: read it, it is on the bus
+                reset = True
+                continue
             if n == 0:
                 raise EOFError
             self._handle(client, memoryview(buf)[:n])
@@ -413,6 +422,8 @@ class BusServer:
             self._deliver(client, data)
 
     def _deliver(self, client: _Client, data: bytes) -> None:
+        if client.tx_broken:
+            return
         if client.queue:
             if len(client.queue) >= self.queue_limit:
                 client.drops += 1
@@ -429,9 +440,8 @@ class BusServer:
             sent = client.sock.send(data)
         except (BlockingIOError, InterruptedError):
             sent = 0
-        except OSError:
-            if client not in self._dead:
-                self._dead.append(client)
+        except OSError:  # peer gone; what it sent before is still in our receive queue
+            self._tx_failed(client)
             return
         if sent < len(data):  # SEQPACKET: 0 (full); TCP: maybe partial
             client.queue.append(data[sent:])
@@ -448,8 +458,7 @@ class BusServer:
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
-                if client not in self._dead:
-                    self._dead.append(client)
+                self._tx_failed(client)
                 return
             if sent < len(data):
                 queue[0] = data[sent:]
@@ -457,6 +466,13 @@ class BusServer:
             queue.popleft()
         client.writing = False
         self._sel.modify(client.sock, selectors.EVENT_READ, client)
+
+    def _tx_failed(self, client: _Client) -> None:
+        client.tx_broken = True
+        client.queue.clear()
+        if client.writing:
+            client.writing = False
+            self._sel.modify(client.sock, selectors.EVENT_READ, client)
 
     def _reap(self) -> None:
         dead, self._dead = self._dead, []
