@@ -206,10 +206,10 @@ def test_log_format_lines() -> None:
         "(1600000000.123456) vcan0 12345678#DEAD"
     )
     assert format_log(fd(0x100, bytes([1, 2, 3]), brs=True, **ts), "vcan0") == (
-        "(1600000000.123456) vcan0 100##1010203"
+        "(1600000000.123456) vcan0 100##5010203"  # FDF | BRS (kernel >= 6.1)
     )
     assert format_log(fd(0x100, b"", brs=False, esi=True, **ts), "vcan0") == (
-        "(1600000000.123456) vcan0 100##2"
+        "(1600000000.123456) vcan0 100##6"  # FDF | ESI
     )
     rtr = can.Message(arbitration_id=0x123, is_extended_id=False, is_remote_frame=True, dlc=3)
     assert format_log(rtr, "vcan0").endswith(" vcan0 123#R3")
@@ -708,7 +708,7 @@ def test_rig_dump_log_format_decodes_with_cantools(capsys: pytest.CaptureFixture
     assert rc == 0
     lines = out.splitlines()
     assert len(lines) == 6 and lines[0].split()[1] == "mon-l"
-    assert lines[0].split()[2].startswith("100##1")  # CAN FD, BRS from the DBC
+    assert lines[0].split()[2].startswith("100##5")  # CAN FD (FDF), BRS from the DBC
     decoded = subprocess.run(
         [sys.executable, "-m", "cantools", "decode", "--single-line", str(DEFAULT_DBC)],
         input=out,

@@ -19,7 +19,10 @@ installed ``/usr/bin/candump`` binary (see ``tests/test_monitor.py``). In that v
 - ``-L``: ``(%010lu.%06lu) %*s %s%s`` with ``sprint_canframe``: ``123#11223344``,
   ``12345678#...``, FD ``123##<flags hex><data>``, RTR ``123#R`` or ``123#R<dlc>``; ``-x`` appends
   `` R``/`` T``.
-- no DLC-8 (``len8_dlc``) handling, no ``CANFD_FDF`` flag: those came in later can-utils/kernels.
+- no DLC-8 (``len8_dlc``) handling. candump prints ``canfd_frame.flags`` as the kernel hands
+  them, and kernels since 6.1 set ``CANFD_FDF`` (0x04) on every CAN FD frame they deliver (seen
+  on vcan0 in the UML 7.2 guest: a BRS frame prints ``##5``). python-can drops that flag, so
+  ``fd_flags_of`` adds it back for FD frames: the output is what candump shows on a current kernel.
   Colour (``-c``) is not implemented (candump's default is off).
 """
 
@@ -39,6 +42,7 @@ CAN_EFF_MASK = 0x1FFFFFFF
 CAN_ERR_MASK = 0x1FFFFFFF
 CANFD_BRS = 0x01
 CANFD_ESI = 0x02
+CANFD_FDF = 0x04  # kernel >= 6.1: set on every CAN FD frame delivered to CAN_RAW
 CAN_MAX_DLEN = 8
 CANFD_MAX_DLEN = 64
 
@@ -70,11 +74,12 @@ def can_id_of(msg: can.Message) -> int:
 
 
 def fd_flags_of(msg: can.Message) -> int:
-    """``canfd_frame.flags`` as the kernel hands it to candump (BRS, ESI); 0 for classic frames."""
+    """``canfd_frame.flags`` as a current kernel hands it to candump (FDF, BRS, ESI); 0 for
+    classic frames."""
     if not msg.is_fd:
         return 0
     brs = CANFD_BRS if msg.bitrate_switch else 0
-    return brs | (CANFD_ESI if msg.error_state_indicator else 0)
+    return CANFD_FDF | brs | (CANFD_ESI if msg.error_state_indicator else 0)
 
 
 def _maxdlen(msg: can.Message) -> int:

@@ -167,35 +167,11 @@ def test_rig_dump_matches_candump(captures, name: str) -> None:
     n = len(_traffic())
     assert len(ref) == n, f"candump {VARIANTS[name]} printed {len(ref)} of {n} frames: {ref}"
     assert len(ours) == n, f"rig dump {VARIANTS[name]} printed {len(ours)} of {n} frames: {ours}"
-    fdf_only: list[str] = []
     for a, b in zip(ref, ours, strict=True):
         ts_a, rest_a = _split_ts(name, a)
         ts_b, rest_b = _split_ts(name, b)
-        if rest_b != rest_a and _differs_by_fdf_only(rest_a, rest_b):
-            fdf_only.append(f"rig dump {b!r} vs candump {a!r}")
-        else:
-            assert rest_b == rest_a, f"rig dump {VARIANTS[name]}:\n  {b!r}\ncandump:\n  {a!r}"
+        assert rest_b == rest_a, f"rig dump {VARIANTS[name]}:\n  {b!r}\ncandump:\n  {a!r}"
         if "-L" in VARIANTS[name] or VARIANTS[name][:2] == ["-t", "a"]:
             t_a = float(ts_a.strip("() "))
             t_b = float(ts_b.strip("() "))
             assert abs(t_a - t_b) < 1.0, f"absolute timestamps {ts_a} vs {ts_b}"
-    if fdf_only:
-        # Known bug, reported to rig dump's owners: Linux >= 6.2 sets CANFD_FDF (0x04) in the
-        # flags of every CAN FD frame it delivers, and candump -L prints the raw flags nibble
-        # (``100##5...`` for BRS); python-can drops FDF, so rig dump prints ``100##1...``.
-        # Everything else on these lines is identical (checked above). Remove this once
-        # rig.monitor.candump prints FDF for FD frames.
-        pytest.xfail(
-            f"{len(fdf_only)} FD lines differ only by the CANFD_FDF flag nibble (kernel sets "
-            f"0x04, rig dump omits it), e.g. {fdf_only[0]}"
-        )
-
-
-_FD_FLAGS = re.compile(r"^(?P<pre>.*?[0-9A-F]{3,8}##)(?P<flags>[0-9A-F])(?P<post>.*)$")
-
-
-def _differs_by_fdf_only(candump_rest: str, rig_rest: str) -> bool:
-    a, b = _FD_FLAGS.match(candump_rest), _FD_FLAGS.match(rig_rest)
-    if not a or not b or a["pre"] != b["pre"] or a["post"] != b["post"]:
-        return False
-    return int(a["flags"], 16) == int(b["flags"], 16) | 0x04
