@@ -7,6 +7,7 @@ import dataclasses
 import json
 import signal
 import sys
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
@@ -15,12 +16,13 @@ import numpy as np
 
 from ecu.calibration import ControllerParams
 from ecu.controllers import make_controller
-from ecu.core import RIG_STATUS, SENSORS, EcuCore, cycle_time_s
+from ecu.core import RECORD_FIELDS, RIG_STATUS, SENSORS, EcuCore, cycle_time_s
 from ecu.runtime import DEFAULT_IDLE_EXIT_S, DEFAULT_STALE_S, run_ecu
 from rig.bus.spec import open_bus
 from rig.codec import Codec
 from rig.dbc import load_dbc
 from rig.errors import RigError
+from rig.recording import Limits, RunRecorder, TickFeeder
 
 CONTROLLERS = ("passive", "blf", "qlf")
 CASES = ("I", "II")
@@ -39,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--u-max", type=float, default=ControllerParams().u_max, help="N per actuator")
     run.add_argument("--record", type=Path, default=None, help="write the ECU record (.npz)")
     run.add_argument("--stats", type=Path, default=None, help="write the ECU's counters (.json)")
+    run.add_argument("--run-id", default=None, help="rerun recording id shared with the plant")
+    run.add_argument("--rrd-dir", type=Path, default=None, help="save ecu.rrd in this folder")
+    run.add_argument("--connect", default=None, metavar="URL", help="also stream to this viewer")
+    run.add_argument("--no-rerun", action="store_true", help="no rerun recording")
     run.add_argument("--stale-ms", type=float, default=DEFAULT_STALE_S * 1e3)
     run.add_argument("--idle-exit", type=float, default=DEFAULT_IDLE_EXIT_S, help="s of silence")
     run.set_defaults(func=cmd_run)
@@ -61,6 +67,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    rec = RunRecorder(
+        args.run_id or str(uuid.uuid4()), "ecu", args.rrd_dir, connect=args.connect,
+        limits=Limits(u_max=args.u_max), enabled=not args.no_rerun,
+    )  # fmt: skip
+    feeder = TickFeeder(rec, RECORD_FIELDS, tick_column=0, dt=core.dt)
+
+    def after_answer() -> None:
+        # during the run only where it cannot delay answers: lockstep, or a live viewer
+        if len(core.rows) % 100 == 0 and (not core.plant_realtime or args.connect is not None):
+            feeder.feed(core.rows)
+
     bus = open_bus(args.bus, fd=True, can_filters=filters)
     print(
         f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True
@@ -68,10 +85,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         end = run_ecu(
             core, bus, stale_s=args.stale_ms / 1e3, idle_exit_s=args.idle_exit,
-            should_stop=lambda: stop["sig"] != 0,
+            should_stop=lambda: stop["sig"] != 0, after_answer=after_answer,
         )  # fmt: skip
     finally:
         bus.shutdown()
+        feeder.feed(core.rows, final=True)
+        rec.close()
         if args.record is not None:
             args.record.parent.mkdir(parents=True, exist_ok=True)
             np.savez(args.record, **core.record())  # type: ignore[arg-type]

@@ -36,6 +36,7 @@ def run_ecu(
     stale_s: float = DEFAULT_STALE_S,
     idle_exit_s: float = DEFAULT_IDLE_EXIT_S,
     should_stop: Callable[[], bool] = lambda: False,
+    after_answer: Callable[[], None] | None = None,
 ) -> EcuExit:
     """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``."""
     sensor_id = core.sensor_id
@@ -58,10 +59,12 @@ def run_ecu(
                         for out in core.stale():
                             send(out)
                 continue
-            if msg.arbitration_id == sensor_id:
-                last_sensor = now
             for out in on_message(msg):
                 send(out)
+            if msg.arbitration_id == sensor_id:
+                last_sensor = now
+                if after_answer is not None:
+                    after_answer()
             if core.done:
                 return EcuExit("done")
     except can.CanError as exc:

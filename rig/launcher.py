@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -213,18 +214,25 @@ def launch(
             old_handlers[s] = signal.signal(s, on_signal)
     env = dict(os.environ, CANRIG_DBC=str(db), PYTHONUNBUFFERED="1")
     common = ["--bus", str(spec), "--dbc", str(db)]
+    run_id = f"{folder.name}-{uuid.uuid4().hex[:8]}"
+    viewer = _viewer_url(opts)
+    rerun_args = ["--run-id", run_id]
+    if not opts.rerun:
+        rerun_args.append("--no-rerun")
+    elif viewer is not None:
+        rerun_args += ["--connect", viewer]
     ecu_cmd = [
         sys.executable, "-m", "ecu.cli", "run", *common,
         "--controller", scenario.controller, "--case", scenario.case, "--split", scenario.split,
         "--u-max", repr(scenario.actuator.u_max),
         "--record", str(folder / "ecu_record.npz"), "--stats", str(folder / "ecu.json"),
-        *opts.extra_ecu_args,
+        "--rrd-dir", str(folder), *rerun_args, *opts.extra_ecu_args,
     ]  # fmt: skip
     plant_cmd = [
         sys.executable, "-m", "rig.cli.main", "plant", *common,
         "--scenario-json", str(folder / "scenario.json"), "--mode", opts.mode,
         "--timeout-ticks", str(opts.timeout_ticks), "--out", str(folder),
-        *opts.extra_plant_args,
+        *rerun_args, *opts.extra_plant_args,
     ]  # fmt: skip
     progress = _Progress(scenario.duration, opts.progress)
     label = f"{scenario.road}/{scenario.case}/{scenario.controller}"
@@ -268,7 +276,65 @@ def launch(
             signal.signal(s, h)
         if server is not None:
             server.stop()
-    return _finish(scenario, folder, opts, procs, capture, db, interrupted["sig"])
+    result = _finish(scenario, folder, opts, procs, capture, db, interrupted["sig"])
+    if opts.rerun:
+        _record_bus(result, capture, run_id, viewer)
+    return result
+
+
+def _viewer_url(opts: LaunchOptions) -> str | None:
+    """The live viewer to stream to: --connect URL, or one spawned now (--spawn)."""
+    if opts.connect:
+        return opts.connect
+    if not opts.spawn:
+        return None
+    import rerun as rr
+
+    from rig.recording import _viewer_binary
+
+    port = 9876
+    rr.spawn(port=port, connect=False, hide_welcome_screen=True, executable_path=_viewer_binary())
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def _record_bus(
+    result: RunResult, capture: Capture | None, run_id: str, viewer: str | None
+) -> None:
+    """``bus.rrd``: per-ID cycle times over simulated time from the capture, and the summary."""
+    from rig.recording import RunRecorder
+
+    scenario = result.summary["scenario"]
+    dt = float(scenario["dt"])
+    with RunRecorder(run_id, "bus", result.folder, connect=viewer, dt=dt) as rec:
+        if capture is not None and capture.frames:
+            _log_cycle_times(rec, capture, dt)
+        rec.summary(result.summary)
+        for problem in result.problems:
+            rec.event(int(result.summary["metrics"].get("ticks", 0)), problem, level="ERROR")
+
+
+def _log_cycle_times(rec: Any, capture: Capture, dt: float) -> None:
+    """Mean wall-clock period of every frame ID per 100 ms of simulated time (bus panel)."""
+    db = load_dbc(dbc_path(None))
+    names = {m.frame_id: m.name for m in db.messages}
+    sensors = db.get_message_by_name("RIG_Sensors")
+    tick = 0
+    last_seen: dict[int, float] = {}
+    periods: dict[str, list[float]] = {}
+    window = round(0.1 / dt)
+    next_flush = window
+    for msg in capture.frames:
+        if msg.arbitration_id == sensors.frame_id and len(msg.data) == sensors.length:
+            tick = int(sensors.decode(bytes(msg.data), decode_choices=False)["Tick"])  # type: ignore[call-overload, arg-type]
+        prev = last_seen.get(msg.arbitration_id)
+        last_seen[msg.arbitration_id] = msg.timestamp
+        if prev is not None:
+            name = names.get(msg.arbitration_id, f"0x{msg.arbitration_id:X}")
+            periods.setdefault(name, []).append((msg.timestamp - prev) * 1e3)
+        if tick >= next_flush:
+            rec.bus(tick, cycle_ms={k: sum(v) / len(v) for k, v in periods.items() if v})
+            periods = {}
+            next_flush = tick + window
 
 
 def _finish(

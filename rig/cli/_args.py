@@ -9,7 +9,16 @@ from typing import Any
 from rig.scenario import CASES, CONTROLLERS, IMPLS, ROADS, SPLITS, Scenario
 
 #: CLI option -> Scenario field.
-SCENARIO_FIELDS = ("road", "case", "controller", "duration", "impl", "delay_ticks", "substeps", "split")
+SCENARIO_FIELDS = (
+    "road",
+    "case",
+    "controller",
+    "duration",
+    "impl",
+    "delay_ticks",
+    "substeps",
+    "split",
+)
 
 
 def positive_float(text: str) -> float:
@@ -59,3 +68,31 @@ def scenario_from_args(args: argparse.Namespace, **fixed: Any) -> Scenario:
         changes["seed"] = args.seed
     changes.update(fixed)
     return base.replace(**changes)
+
+
+def add_rerun_arguments(p: argparse.ArgumentParser) -> None:
+    """rerun options of the rig and ECU processes (``rig launch`` sets them)."""
+    g = p.add_argument_group("rerun")
+    g.add_argument("--run-id", default=None, help="rerun recording id shared by plant and ECU")
+    g.add_argument("--rrd-dir", default=None, help="save <role>.rrd here (default: --out)")
+    g.add_argument("--connect", default=None, metavar="URL", help="also stream to this viewer")
+    g.add_argument("--no-rerun", action="store_true", help="no rerun recording at all")
+
+
+def make_recorder(args: argparse.Namespace, role: str, scenario: Scenario | None = None) -> Any:
+    """The process's ``RunRecorder`` from its options (disabled with --no-rerun)."""
+    import uuid
+
+    from rig.recording import Limits, RunRecorder
+
+    limits = Limits()
+    if scenario is not None:
+        limits = Limits(
+            travel=scenario.limits.travel, load_ratio=scenario.limits.load_ratio,
+            u_max=scenario.actuator.u_max,
+        )  # fmt: skip
+    rrd_dir = args.rrd_dir or getattr(args, "out", None)
+    return RunRecorder(
+        args.run_id or str(uuid.uuid4()), role, rrd_dir, connect=args.connect,
+        limits=limits, enabled=not args.no_rerun,
+    )  # fmt: skip

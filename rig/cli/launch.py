@@ -54,6 +54,11 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--all", action="store_true", help="the paper's roads x cases x controllers")
     p.add_argument("--matrix", nargs="+", metavar="FILE.toml", help="run these scenario files")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("rerun (plant.rrd, ecu.rrd and bus.rrd are saved in the run folder)")
+    g.add_argument("--rerun", action="store_true", help="also stream live (spawns a viewer)")
+    g.add_argument("--spawn", action="store_true", help="spawn a viewer and stream to it")
+    g.add_argument("--connect", metavar="URL", help="stream to a running viewer at URL")
+    g.add_argument("--no-rerun", action="store_true", help="no rerun recordings at all")
     p.add_argument("--json", action="store_true", help="print the summary JSON")
     p.set_defaults(func=run)
 
@@ -125,7 +130,11 @@ def run(args: argparse.Namespace) -> int:
         bus=args.bus, mode=args.mode, dbc=args.dbc, timeout_ticks=args.timeout_ticks,
         capture=not args.no_capture, progress=not args.quiet,
         extra_plant_args=[a for f in args.fault for a in ("--fault", f)],
+        rerun=not args.no_rerun, connect=args.connect,
+        spawn=(args.spawn or args.rerun) and not args.connect,
     )  # fmt: skip
+    if args.no_rerun and (args.rerun or args.spawn or args.connect):
+        raise RigError("--no-rerun contradicts --rerun/--spawn/--connect: pick one")
     from rig.loop import Fault
 
     for f in args.fault:

@@ -11,7 +11,13 @@ from typing import Any
 
 import numpy as np
 
-from rig.cli._args import add_scenario_arguments, int_at_least, scenario_from_args
+from rig.cli._args import (
+    add_rerun_arguments,
+    add_scenario_arguments,
+    int_at_least,
+    make_recorder,
+    scenario_from_args,
+)
 from rig.errors import RigError
 from rig.loop import DEFAULT_TIMEOUT_TICKS, MODES, Fault, PlantLoop
 from rig.scenario import Scenario
@@ -38,6 +44,7 @@ def add_subparser(subparsers: Any) -> None:
     )  # fmt: skip
     p.add_argument("--wait-ecu", type=float, default=10.0, help="s to wait for an ECU (0: none)")
     p.add_argument("--out", type=Path, default=None, help="folder for plant_record.npz, plant.json")
+    add_rerun_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -68,15 +75,43 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    from rig.recording import TickFeeder
+    from rig.summary import PLANT_FIELDS
+
+    rec = make_recorder(args, "plant", scenario)
+    feeder = TickFeeder(rec, PLANT_FIELDS, dt=scenario.dt)
+    # Logging during the run only where it cannot break the 1 kHz loop: lockstep, or when a
+    # live viewer was asked for (then its cost shows in the late-tick counts, honestly).
+    live = args.mode == "lockstep" or args.connect is not None
+    logged_events = 0
+
+    def on_tick(k: int) -> None:
+        nonlocal logged_events
+        if (k + 1) % 100 or not live:
+            return
+        feeder.feed(loop.rows)
+        h = loop.health
+        rec.bus(k, late_ticks=h.late_ticks, counters={
+            "stale_ticks": h.stale_ticks, "failsafe_ticks": h.failsafe_ticks,
+            "actuator_errors": h.actuator_errors, "late_answers": h.late_answers,
+        })  # fmt: skip
+        for tick, text, level in loop.events[logged_events:]:
+            rec.event(tick, text, level=level)
+        logged_events = len(loop.events)
+
     bus = open_bus(args.bus, fd=True)
     print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "
           f"{args.mode} on {args.bus}", flush=True)  # fmt: skip
     try:
         if args.wait_ecu > 0:
             handshake(loop, bus, args.wait_ecu)
-        report = run_plant(loop, bus, should_stop=lambda: stop["sig"] != 0)
+        report = run_plant(loop, bus, should_stop=lambda: stop["sig"] != 0, on_tick=on_tick)
     finally:
         bus.shutdown()
+        feeder.feed(loop.rows, final=True)
+        for tick, text, level in loop.events[logged_events:]:
+            rec.event(tick, text, level=level)
+        rec.close()
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         np.savez(args.out / "plant_record.npz", **loop.record())  # type: ignore[arg-type]
