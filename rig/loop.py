@@ -123,8 +123,12 @@ class PlantLoop:
         self.faults = faults
         #: False when tick k's sensor frame was dropped by a fault: no answer can come.
         self.expect_answer = True
-        #: Set when tick k's answer came but failed its checks: nothing better will come.
-        self.answer_invalid = False
+        #: Set when tick k's answer came but is unusable (failed E2E, or dropped by a fault):
+        #: nothing better will come for this tick, so the runner stops waiting.
+        self.answer_done = False
+        #: True after a tick whose wait ended with no actuator frame at all (an ECU that may be
+        #: gone): the next ticks wait only briefly, so a dead ECU costs little wall time.
+        self.degraded = False
         self.n_ticks = scenario.n_ticks
         self.dt = scenario.dt
         self.plant = Plant(
@@ -141,13 +145,10 @@ class PlantLoop:
         self.failsafe = False
         self._since_fresh = 0
         self.rows: list[tuple[float, ...]] = []
+        #: (tick, text, level) of fail-safe entries/exits, for logs and the rerun recording.
+        self.events: list[tuple[int, str, str]] = []
         self._road_code = {"flat": 0, "bump": 1, "random": 2, "periodic": 3}[scenario.road]
         self._case_code = CASES.index(scenario.case) + 1
-
-    @property
-    def degraded(self) -> bool:
-        """True while the last tick(s) had no fresh answer (ZOH or fail-safe)."""
-        return self._since_fresh > 0
 
     # ------------------------------------------------------------------ frames
     def begin_tick(self, k: int) -> list[can.Message]:
@@ -157,7 +158,7 @@ class PlantLoop:
         values["Tick"] = k
         sensors = self._sensors.message_for(values)
         self.expect_answer = True
-        self.answer_invalid = False
+        self.answer_done = False
         fault = self._fault(SENSORS, k)
         if fault == "drop":
             self.expect_answer = False
@@ -205,11 +206,12 @@ class PlantLoop:
             return False  # other traffic on the bus does not concern the plant
         fault = self._fault(ACTUATOR, k)
         if fault == "drop":
+            self.answer_done = True
             return False
         status, values = rx.decode(_corrupted(msg).data if fault == "corrupt" else msg.data)
         if not status.accepted:
             self.health.actuator_errors += 1
-            self.answer_invalid = True
+            self.answer_done = True
             return False
         self.command = (values["ForceFront"], values["ForceRear"])
         if int(values["TickEcho"]) == k & 0xFFFF:
@@ -224,6 +226,8 @@ class PlantLoop:
         if fresh:
             h.fresh_ticks += 1
             self._since_fresh = 0
+            if self.failsafe:
+                self.events.append((k, "fail-safe left: fresh actuator frames are back", "INFO"))
             self.failsafe = False  # valid frames are back: resume
         else:
             h.stale_ticks += 1
@@ -233,6 +237,10 @@ class PlantLoop:
                 h.failsafe_events += 1
                 if h.first_failsafe_tick < 0:
                     h.first_failsafe_tick = k
+                self.events.append(
+                    (k, f"fail-safe: no fresh actuator frame for {self._since_fresh} ticks, "
+                        "zero force", "WARN")
+                )  # fmt: skip
         cmd_f, cmd_r = self.command
         uf, ur, _ = self.actuator.step(cmd_f, cmd_r)
         if self.failsafe:

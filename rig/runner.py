@@ -18,6 +18,7 @@ from typing import Any
 import can
 import numpy as np
 
+from rig.codec import E2EStatus
 from rig.errors import RigError
 from rig.loop import PlantLoop
 
@@ -125,8 +126,8 @@ def handshake(loop: PlantLoop, bus: can.BusABC, timeout_s: float) -> None:
                 break
             if msg.arbitration_id == ecu_status.frame_id and not msg.is_extended_id:
                 status, _ = ecu_status.decode(msg.data)
-                if status.accepted or status.name in ("REPEATED", "WRONG_SEQUENCE", "LOST"):
-                    ecu_status.reset_rx()
+                if status not in (E2EStatus.CRC_ERROR, E2EStatus.WRONG_LENGTH):
+                    ecu_status.reset_rx()  # any intact ECU_Status: an ECU is listening
                     return
         if time.monotonic() > deadline:
             raise RigError(
@@ -189,8 +190,10 @@ def run_plant(
                     fresh = True
                     latency.append((perf() - sent) * 1e6)
                     break
-                if loop.answer_invalid:
-                    break  # the answer came but failed E2E: hold the last command
+                if loop.answer_done:
+                    break  # the answer came but is unusable: hold the last command
+            # only a tick that saw no answer at all (timed out) makes the next ones wait briefly
+            loop.degraded = not fresh and not loop.answer_done and loop.expect_answer
             loop.finish_tick(k, fresh)
             if on_tick is not None:
                 on_tick(k)

@@ -124,6 +124,7 @@ def test_corrupted_actuator_frames_trip_the_failsafe_and_it_recovers(hil_run: An
     assert t["stale_ticks"] == 11
     assert t["failsafe_events"] == 1
     assert t["first_failsafe_tick"] == 504  # ticks 500..504 stale: the 5th goes passive
+    assert t["late_answers"] == 0  # every answer was taken in its own tick: deterministic
     rec = run.plant_record()
     assert np.all(rec["u_f"][504:510] == 0.0)
     assert rec["fresh"][511] == 1.0 and rec["u_f"][511] != 0.0  # valid frames are back
@@ -199,3 +200,25 @@ def test_launch_bad_input_is_a_clear_error(args: list[str], message: str) -> Non
     assert r.returncode == 2
     assert message in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_hil_recordings_hold_every_tick_and_the_summary_numbers(hil_run: Any) -> None:
+    from rerun.chunk import RrdReader
+
+    from rig.testing import read_rrd_scalars
+
+    run = hil_run(road="bump", case="II", controller="qlf", duration=1.3, rerun=True)
+    names = sorted(p.name for p in run.recordings)
+    assert names == ["bus.rrd", "ecu.rrd", "plant.rrd"]
+    ids = {RrdReader(p).recordings()[0].recording_id for p in run.recordings}
+    assert len(ids) == 1  # one recording, merged in the viewer
+    plant = read_rrd_scalars(run.folder / "plant.rrd")
+    ecu = read_rrd_scalars(run.folder / "ecu.rrd")
+    times, travel = plant["/plant/travel/front"]
+    np.testing.assert_array_equal(times, np.arange(1300) * 1_000_000)  # one sample per tick
+    m = run.metrics
+    assert np.max(np.abs(travel[:, 0])) == m["peak_travel_front"]
+    acc = plant["/plant/accel/heave"][1][:, 0]
+    assert float(np.sqrt(np.mean(acc**2))) == pytest.approx(m["rms_zc_acc"], rel=1e-12)
+    assert ecu["/ecu/theta/theta1_hat"][1][-1, 0] == m["theta1_hat_end"]
+    assert ecu["/ecu/theta/theta1_hat"][0].size == 1300
