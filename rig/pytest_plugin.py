@@ -42,6 +42,16 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "socketcan: needs a real SocketCAN vcan0")
     config.addinivalue_line("markers", "realtime: runs on the wall clock at 1 kHz")
     config.addinivalue_line("markers", "slow: takes more than a few seconds")
+    config.addinivalue_line(
+        "markers", "hil: uses canrig's bus fixtures (added automatically; the UML guest runs "
+        "these over vcan0)",
+    )  # fmt: skip
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if "canrig_bus" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.hil)
 
 
 @pytest.hookimpl(wrapper=True, tryfirst=True)
@@ -191,7 +201,7 @@ def hil_run(request: pytest.FixtureRequest, canrig_bus: str, canrig_workdir: Pat
 
     def run(
         *, mode: str | None = None, faults: tuple[str, ...] | list[str] = (),
-        timeout_ticks: int = 5, capture: bool = True, rerun: bool = False,
+        timeout_ticks: int = 5, capture: bool = True, rerun: bool = True,
         on_started: Callable[[dict[str, Any]], None] | None = None, **scenario: Any,
     ) -> HilRun:  # fmt: skip
         for f in faults:

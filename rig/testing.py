@@ -101,6 +101,7 @@ def wait_for_frame(
 ) -> can.Message:  # fmt: skip
     """The first frame ``frame`` (DBC name or ID) on ``bus`` whose decoded signals satisfy
     ``predicate``; AssertionError after ``timeout`` seconds."""
+    __tracebackhide__ = True  # pytest shows the caller's line, not this helper's
     msg_def = _message(frame)
     deadline = time.monotonic() + timeout
     while (remaining := deadline - time.monotonic()) > 0:
@@ -120,6 +121,7 @@ def wait_for_signal(
     timeout: float = 5.0,
 ) -> float:  # fmt: skip
     """Wait until ``frame.signal_name`` satisfies ``condition``; returns the value."""
+    __tracebackhide__ = True  # pytest shows the caller's line, not this helper's
     msg_def = _message(frame)
     if signal_name not in [s.name for s in msg_def.signals]:
         raise RigError(f"frame {frame} has no signal {signal_name!r}")
@@ -170,6 +172,7 @@ def assert_cycle_time(
 ) -> tuple[float, float]:  # fmt: skip
     """Mean period within ``mean_tol_s`` of ``expected_s`` and (optionally) jitter (std of the
     periods) under ``jitter_s``; returns (mean, jitter) in s."""
+    __tracebackhide__ = True  # pytest shows the caller's line, not this helper's
     t = np.sort(np.asarray(list(times), dtype=float))
     if t.size < 3:
         raise AssertionError(f"{frame}: only {t.size} frames, cannot judge a cycle time")
@@ -193,6 +196,7 @@ def assert_within(
     times: Iterable[float] | None = None, unit: str = "",
 ) -> None:  # fmt: skip
     """Every value within [lo, hi]; the message names the first violation and its time."""
+    __tracebackhide__ = True  # pytest shows the caller's line, not this helper's
     v = np.asarray(list(values), dtype=float)
     bad = np.nonzero((v < lo) | (v > hi) | ~np.isfinite(v))[0]
     if bad.size:
@@ -212,6 +216,7 @@ def compare_summaries(
 ) -> None:  # fmt: skip
     """Assert the ``"metrics"`` of two run summaries agree within ``rel``/``abs_tol``
     (exactly, by default); the message lists every metric that differs."""
+    __tracebackhide__ = True  # pytest shows the caller's line, not this helper's
     ma, mb = a["metrics"], b["metrics"]
     names = list(keys) if keys is not None else sorted(set(ma) | set(mb))
     diffs = []
@@ -238,3 +243,32 @@ def compare_summaries(
 
 def read_summary(folder: Path) -> dict[str, Any]:
     return dict(json.loads((Path(folder) / "summary.json").read_text()))
+
+
+# ----------------------------------------------------------------------------- recordings
+RrdSeries = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+def read_rrd_scalars(path: Path, timeline: str = "sim_time") -> RrdSeries:
+    """Every temporal ``Scalars`` entity of an .rrd: entity -> (times in ns, values (rows, k)),
+    time-sorted; read with rerun's own ``RrdReader``."""
+    from rerun.chunk import RrdReader
+
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if "Scalars:scalars" not in names or timeline not in names:
+            continue
+        times = batch.column(timeline).cast("int64").to_numpy()
+        values = np.array(batch.column("Scalars:scalars").to_pylist(), dtype=float)
+        parts.setdefault(chunk.entity_path, []).append((times, values))
+    out: RrdSeries = {}
+    for entity, pieces in parts.items():
+        t = np.concatenate([p[0] for p in pieces])
+        v = np.concatenate([p[1] for p in pieces])
+        order = np.argsort(t, kind="stable")
+        out[entity] = (t[order], v[order])
+    return out

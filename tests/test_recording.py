@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 import pytest
 from rerun.chunk import RrdReader
 
@@ -19,30 +18,7 @@ from rig.recording import (
     RunRecorder,
     synthetic_run,
 )
-
-Series = dict[str, tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]]
-
-
-def read_series(path: Path, timeline: str = "sim_time") -> Series:
-    """Every temporal ``Scalars`` entity of an .rrd: (times ns, values (rows, k)), time-sorted."""
-    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for chunk in RrdReader(path).stream():
-        if chunk.is_static:
-            continue
-        batch = chunk.to_record_batch()
-        names = batch.schema.names
-        if "Scalars:scalars" not in names or timeline not in names:
-            continue
-        times = batch.column(timeline).cast("int64").to_numpy()
-        values = np.array(batch.column("Scalars:scalars").to_pylist(), dtype=float)
-        parts.setdefault(chunk.entity_path, []).append((times, values))
-    out: Series = {}
-    for entity, pieces in parts.items():
-        t = np.concatenate([p[0] for p in pieces])
-        v = np.concatenate([p[1] for p in pieces])
-        order = np.argsort(t, kind="stable")
-        out[entity] = (t[order], v[order])
-    return out
+from rig.testing import read_rrd_scalars as read_series
 
 
 def entity_rows(path: Path) -> dict[str, int]:

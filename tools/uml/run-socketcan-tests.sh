@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The SocketCAN suite (tests marked `socketcan` in tests/ and examples/), run inside
-# the UML guest with a real vcan0 (tools/uml/uml.py). Prints how many SocketCAN tests ran; fails
+# The SocketCAN suite (tests marked `socketcan`, and every HIL test using the pytest plugin's
+# bus fixtures, marked `hil`, in tests/ and examples/), run inside the UML guest with a real
+# vcan0 (tools/uml/uml.py), where the fixtures' bus is socketcan:vcan0. Prints how many SocketCAN tests ran; fails
 # if none ran, if any failed, or (with CI=true) if any was skipped.
 #   bash tools/uml/run-socketcan-tests.sh [extra pytest args]
 set -euo pipefail
@@ -24,7 +25,7 @@ paths=(tests)
 start=$(date +%s.%N)
 set +e
 "$py" "$here/uml.py" run --rw "$cache" -C "$repo" --timeout "${CANRIG_SOCKETCAN_TIMEOUT:-600}" -- \
-    "$py" -m pytest -m socketcan --junitxml="$junit" -o junit_family=xunit1 "${paths[@]}" "$@"
+    "$py" -m pytest -m "socketcan or hil" --junitxml="$junit" -o junit_family=xunit1 "${paths[@]}" "$@"
 rc=$?
 set -e
 end=$(date +%s.%N)
@@ -54,7 +55,7 @@ for case in root.iter("testcase"):
 ran = n["tests"] - n["skipped"]
 passed = ran - n["failures"] - n["errors"] - n["xfailed"]
 print(
-    f"run-socketcan-tests: {ran} SocketCAN tests ran in the UML guest ({passed} passed, "
+    f"run-socketcan-tests: {ran} SocketCAN tests (marked socketcan or hil) ran in the UML guest ({passed} passed, "
     f"{n['xfailed']} known failures (xfail), {n['failures']} failed, {n['errors']} errors), "
     f"{n['skipped']} skipped; {end - start:.1f} s in all"
 )

@@ -1,0 +1,142 @@
+"""The whole rig on a real vcan0, checked against can-utils (candump, canplayer, cangen).
+
+Inside the UML guest the plugin's ``canrig_bus`` is ``socketcan:vcan0``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from _canutils import Capture, need_tool, parse_log_line
+
+from rig.dbc import load_dbc
+from rig.launcher import LaunchOptions, launch
+from rig.scenario import Scenario
+from rig.testing import compare_summaries
+
+pytestmark = pytest.mark.socketcan
+
+
+@pytest.fixture
+def vcan_bus(canrig_bus: str, vcan0: str) -> str:
+    assert canrig_bus == f"socketcan:{vcan0}", "inside the guest the HIL fixtures use vcan0"
+    return canrig_bus
+
+
+def test_lockstep_run_on_vcan0_equals_the_user_space_bus(
+    vcan_bus: str, hil_run: Any, canrig_workdir: Path
+) -> None:
+    scenario = dict(road="random", case="II", controller="qlf", duration=1.0)
+    on_vcan = hil_run(**scenario)
+    assert on_vcan.healthy, on_vcan.problems
+    assert on_vcan.summary["bus"]["spec"] == "socketcan:vcan0"
+    sock = canrig_workdir / "user.sock"
+    on_rigbus = launch(
+        Scenario().replace(**scenario), canrig_workdir / "rigbus-run",
+        LaunchOptions(bus=f"rigbus:{sock}", progress=False, rerun=False),
+    )  # fmt: skip
+    assert on_rigbus.healthy, on_rigbus.problems
+    compare_summaries(on_vcan.summary, on_rigbus.summary)  # exactly the same metrics
+    assert on_vcan.timing["ticks_run"] == on_rigbus.summary["timing"]["ticks_run"] == 1000
+
+
+def test_short_realtime_run_on_vcan0_keeps_1khz(vcan_bus: str, hil_run: Any) -> None:
+    run = hil_run(duration=2.0, mode="realtime")
+    t = run.timing
+    print(
+        f"real time on vcan0: late {t['late_ticks']}/2000, overruns {t['overruns']}, "
+        f"lateness {t['lateness_us']}, latency {t['latency_us']}, fresh {t['fresh_ticks']}"
+    )
+    assert t["ticks_run"] == 2000
+    assert 2.0 <= t["wall_s"] < 3.0  # paced by the wall clock at 1 kHz
+    assert t["fresh_ticks"] >= 1000  # the ECU answered most ticks within the tick
+
+
+def test_candump_captures_the_rig_and_the_dbc_decodes_it(vcan_bus: str, hil_run: Any) -> None:
+    cap = Capture([need_tool("candump"), "-L", "vcan0"])
+    time.sleep(0.3)  # candump binds its socket
+    run = hil_run(duration=0.4)
+    time.sleep(0.2)
+    lines = cap.stop()
+    db = load_dbc()
+    sensors = db.get_message_by_name("RIG_Sensors")
+    frames = [parse_log_line(x) for x in lines if x.strip()]
+    ticks = [
+        sensors.decode(f.data, decode_choices=False)["Tick"]
+        for f in frames
+        if f.arbitration_id == sensors.frame_id
+    ]
+    assert ticks == list(range(400))
+    actuator = db.get_message_by_name("ECU_Actuator")
+    forces = [
+        actuator.decode(f.data, decode_choices=False)["ForceFront"]
+        for f in frames
+        if f.arbitration_id == actuator.frame_id
+    ]
+    np.testing.assert_allclose(forces, run.plant_record()["u_cmd_f"], atol=0)
+    # candump's own capture and the launcher's capture.log hold the same frames
+    ours = [x.split(" ", 1)[1] for x in run.capture.read_text().splitlines()]
+    theirs = [x.split(" ", 1)[1] for x in lines if x.strip()]
+    assert theirs == ours
+
+
+def test_canplayer_replays_a_capture_that_rig_dump_sees(
+    vcan_bus: str, hil_run: Any, tmp_path: Path
+) -> None:
+    run = hil_run(duration=0.2)
+    log = run.capture.read_text().splitlines()
+    dump = Capture([sys.executable, "-m", "rig.cli.main", "dump", "--bus", vcan_bus, "-L"])
+    sync = can.Bus(interface="socketcan", channel="vcan0", fd=True)
+    try:
+        dump.wait_ready(sync, timeout=30)  # rig dump has bound its socket
+    finally:
+        sync.shutdown()
+    # at the capture's own pace: `-t` sends the whole file in one burst, which overflows the
+    # receive buffer of a Python reader on the one-CPU guest (the kernel drops, silently)
+    subprocess.run([need_tool("canplayer"), "-I", str(run.capture)], check=True, timeout=60)
+    assert dump.wait_for(lambda lines: len(lines) >= len(log), timeout=20), (
+        f"rig dump saw {len(dump.lines)} of {len(log)} replayed frames"
+    )
+    seen = dump.stop()
+    assert [x.split(" ", 1)[1] for x in seen] == [x.split(" ", 1)[1] for x in log]
+
+
+def test_cangen_traffic_on_other_ids_does_not_disturb_the_loop(vcan_bus: str, hil_run: Any) -> None:
+    from rig.sim import simulate
+    from rig.summary import make_summary
+
+    noise = subprocess.Popen(
+        [need_tool("cangen"), "vcan0", "-g", "0.2", "-I", "555", "-L", "8", "-D", "r"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        run = hil_run(road="bump", case="II", controller="blf", duration=1.0)
+    finally:
+        noise.terminate()
+        noise.wait(5)
+    assert run.healthy, run.problems
+    assert run.summary["bus"]["ids"]["555"]["count"] > 100  # the noise was really on the bus
+    sc = Scenario().replace(impl="hil", road="bump", case="II", controller="blf", duration=1.0)
+    compare_summaries(run.summary, make_summary("sim", sc, *simulate(sc)))
+
+
+def test_python_can_sees_rig_frames_with_dbc_flags(vcan_bus: str, hil_run: Any) -> None:
+    rx = can.Bus(interface="socketcan", channel="vcan0", fd=True)
+    try:
+        hil_run(duration=0.1, capture=False)
+        got = []
+        while (m := rx.recv(timeout=0.5)) is not None:
+            got.append(m)
+    finally:
+        rx.shutdown()
+    frame = load_dbc().get_message_by_name("RIG_Sensors")
+    sensors = [m for m in got if m.arbitration_id == frame.frame_id]
+    assert len(sensors) == 100
+    assert all(m.is_fd and m.bitrate_switch and len(m.data) == frame.length for m in sensors)
