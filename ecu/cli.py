@@ -71,12 +71,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         args.run_id or str(uuid.uuid4()), "ecu", args.rrd_dir, connect=args.connect,
         limits=Limits(u_max=args.u_max), enabled=not args.no_rerun,
     )  # fmt: skip
-    feeder = TickFeeder(rec, RECORD_FIELDS, tick_column=0, dt=core.dt)
+    wall: list[float] = []
+    feeders: list[TickFeeder] = []
+
+    def feeder() -> TickFeeder:
+        # made at the first use: by then RIG_Status has told the plant's mode (wall_time
+        # timeline in real time only)
+        if not feeders:
+            feeders.append(
+                TickFeeder(rec, RECORD_FIELDS, tick_column=0, dt=core.dt,
+                           wall_time=core.plant_realtime)
+            )  # fmt: skip
+        return feeders[0]
 
     def after_answer() -> None:
         # during the run only where it cannot delay answers: lockstep, or a live viewer
         if len(core.rows) % 100 == 0 and (not core.plant_realtime or args.connect is not None):
-            feeder.feed(core.rows)
+            feeder().feed(core.rows, wall_time=wall)
 
     bus = open_bus(args.bus, fd=True, can_filters=filters)
     print(
@@ -85,11 +96,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         end = run_ecu(
             core, bus, stale_s=args.stale_ms / 1e3, idle_exit_s=args.idle_exit,
-            should_stop=lambda: stop["sig"] != 0, after_answer=after_answer,
+            should_stop=lambda: stop["sig"] != 0, after_answer=after_answer, wall_time=wall,
         )  # fmt: skip
     finally:
         bus.shutdown()
-        feeder.feed(core.rows, final=True)
+        feeder().feed(core.rows, wall_time=wall, final=True)
         rec.close()
         if args.record is not None:
             args.record.parent.mkdir(parents=True, exist_ok=True)

@@ -37,8 +37,10 @@ def run_ecu(
     idle_exit_s: float = DEFAULT_IDLE_EXIT_S,
     should_stop: Callable[[], bool] = lambda: False,
     after_answer: Callable[[], None] | None = None,
+    wall_time: list[float] | None = None,
 ) -> EcuExit:
-    """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``."""
+    """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``.
+    ``wall_time`` collects the epoch time of every answered sensor frame (one per record row)."""
     sensor_id = core.sensor_id
     send, recv, on_message, mono = bus.send, bus.recv, core.on_message, time.monotonic
     last_sensor: float | None = None
@@ -59,8 +61,11 @@ def run_ecu(
                         for out in core.stale():
                             send(out)
                 continue
+            rows = len(core.rows)
             for out in on_message(msg):
                 send(out)
+            if wall_time is not None and len(core.rows) > rows:
+                wall_time.append(time.time())
             if msg.arbitration_id == sensor_id:
                 last_sensor = now
                 if after_answer is not None:

@@ -636,9 +636,11 @@ class TickFeeder:
         tick_column: int | None = None,
         dt: float = 1e-3,
         every: int = 100,
+        wall_time: bool = False,
     ) -> None:
         self.recorder = recorder
-        self.fields = tuple(fields)
+        #: with ``wall_time``, ``feed`` takes epoch seconds per row: the ``wall_time`` timeline
+        self.fields = tuple(fields) + (("wall_time",) if wall_time else ())
         self.tick_column = tick_column
         self.dt = dt
         self.every = every
@@ -660,13 +662,25 @@ class TickFeeder:
             self._table = table
             self._view = self._make_view()
 
-    def feed(self, rows: Sequence[tuple[float, ...]], *, final: bool = False) -> None:
-        """Take the rows appended since the last call; flush once ``every`` ticks are ready."""
+    def feed(
+        self,
+        rows: Sequence[tuple[float, ...]],
+        *,
+        wall_time: Sequence[float] | None = None,
+        final: bool = False,
+    ) -> None:
+        """Take the rows appended since the last call; flush once ``every`` ticks are ready.
+        ``wall_time`` (epoch s, one per row) is required when the feeder was made with it."""
         if not self.recorder.enabled:
             return
         new = rows[self._rows_done :]
         if new:
             block = np.asarray(new, dtype=float).reshape(len(new), -1)
+            if self.fields[-1] == "wall_time":
+                if wall_time is None:
+                    raise ValueError("this TickFeeder logs a wall_time timeline: pass wall_time")
+                wall = np.asarray(wall_time[self._rows_done : len(rows)], dtype=float)
+                block = np.column_stack([block, wall])
             if self.tick_column is None:
                 ticks = np.arange(self._rows_done, self._rows_done + len(new))
             else:

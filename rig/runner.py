@@ -50,6 +50,8 @@ class TimingReport:
     stale_ticks: int = 0
     interrupted: bool = False
     lateness_us: array[float] = field(default_factory=lambda: array("d"))
+    #: real time: epoch seconds at each tick's start (the rerun wall_time timeline)
+    wall_time: array[float] = field(default_factory=lambda: array("d"))
     latency_us: array[float] = field(default_factory=lambda: array("d"))
 
     def to_dict(self, loop: PlantLoop) -> dict[str, Any]:
@@ -142,12 +144,15 @@ def run_plant(
     *,
     should_stop: Callable[[], bool] = lambda: False,
     on_tick: Callable[[int], None] | None = None,
+    report: TimingReport | None = None,
 ) -> TimingReport:
-    """Run every tick of ``loop`` over ``bus``; returns the timing report."""
+    """Run every tick of ``loop`` over ``bus``; returns the timing report (``report``, if
+    given, is filled in as the run goes, e.g. for ``on_tick`` to read)."""
     n, dt = loop.n_ticks, loop.dt
     realtime = loop.mode == "realtime"
-    rep = TimingReport(mode=loop.mode, ticks_planned=n)
-    lateness, latency = rep.lateness_us, rep.latency_us
+    rep = report if report is not None else TimingReport(mode=loop.mode, ticks_planned=n)
+    lateness, latency, wall_time = rep.lateness_us, rep.latency_us, rep.wall_time
+    epoch = time.time
     send, recv, offer, perf = bus.send, bus.recv, loop.offer, time.perf_counter
     budget = REALTIME_ANSWER_BUDGET * dt
     start = perf()
@@ -164,6 +169,7 @@ def run_plant(
                 now = perf()
                 late = now - deadline
                 lateness.append(late * 1e6)
+                wall_time.append(epoch())
                 if late > LATE_THRESHOLD_S:
                     rep.late_ticks += 1
                     loop.health.late_ticks = rep.late_ticks

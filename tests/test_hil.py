@@ -151,6 +151,14 @@ def test_realtime_run_reports_its_timing(hil_run: Any) -> None:
     assert late["n"] == 1000 and late["p50"] <= late["p99"] <= late["max"]
     assert t["late_ticks"] >= t["overruns"]
     assert t["fresh_ticks"] + t["stale_ticks"] == 1000
+    from rig.testing import read_rrd_scalars
+
+    # the recordings carry a wall-clock timeline in real time (epoch ns of each tick's start)
+    wall, _ = read_rrd_scalars(run.folder / "plant.rrd", timeline="wall_time")["/plant/body/zc"]
+    assert wall.size == 1000 and np.all(np.diff(wall) > 0)
+    assert 0.99e9 <= wall[-1] - wall[0] <= 30e9
+    ecu_wall, _ = read_rrd_scalars(run.folder / "ecu.rrd", timeline="wall_time")["/ecu/error/e1"]
+    assert ecu_wall.size == run.ecu_record()["tick"].size
 
 
 def _rig(*args: str) -> subprocess.CompletedProcess[str]:

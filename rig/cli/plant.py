@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from rig.bus.spec import open_bus
     from rig.codec import Codec
     from rig.dbc import load_dbc
-    from rig.runner import handshake, run_plant
+    from rig.runner import TimingReport, handshake, run_plant
 
     scenario = load_scenario(args)
     faults = tuple(Fault.parse(f) for f in args.fault)
@@ -79,7 +79,10 @@ def run(args: argparse.Namespace) -> int:
     from rig.summary import PLANT_FIELDS
 
     rec = make_recorder(args, "plant", scenario)
-    feeder = TickFeeder(rec, PLANT_FIELDS, dt=scenario.dt)
+    realtime = args.mode == "realtime"
+    feeder = TickFeeder(rec, PLANT_FIELDS, dt=scenario.dt, wall_time=realtime)
+    report = TimingReport(mode=args.mode, ticks_planned=loop.n_ticks)
+    wall = report.wall_time if realtime else None
     # Logging during the run only where it cannot break the 1 kHz loop: lockstep, or when a
     # live viewer was asked for (then its cost shows in the late-tick counts, honestly).
     live = args.mode == "lockstep" or args.connect is not None
@@ -89,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         nonlocal logged_events
         if (k + 1) % 100 or not live:
             return
-        feeder.feed(loop.rows)
+        feeder.feed(loop.rows, wall_time=wall)
         h = loop.health
         rec.bus(k, late_ticks=h.late_ticks, counters={
             "stale_ticks": h.stale_ticks, "failsafe_ticks": h.failsafe_ticks,
@@ -105,10 +108,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.wait_ecu > 0:
             handshake(loop, bus, args.wait_ecu)
-        report = run_plant(loop, bus, should_stop=lambda: stop["sig"] != 0, on_tick=on_tick)
+        run_plant(loop, bus, should_stop=lambda: stop["sig"] != 0, on_tick=on_tick, report=report)
     finally:
         bus.shutdown()
-        feeder.feed(loop.rows, final=True)
+        feeder.feed(loop.rows, wall_time=wall, final=True)
         for tick, text, level in loop.events[logged_events:]:
             rec.event(tick, text, level=level)
         rec.close()
