@@ -73,13 +73,15 @@ def start_process(name: str, args: Sequence[str], folder: Path) -> Proc:
 
 
 @contextmanager
-def paused(proc: Proc) -> Iterator[None]:
-    """Fault injection "ECU stopped": SIGSTOP for the body of the ``with``, then SIGCONT."""
-    proc.popen.send_signal(signal.SIGSTOP)
+def paused(proc: Proc | subprocess.Popen[bytes]) -> Iterator[None]:
+    """Fault injection "ECU stopped": SIGSTOP for the body of the ``with``, then SIGCONT.
+    ``proc``: a fixture's ``Proc`` or a ``Popen`` (e.g. ``hil_run``'s ``on_started`` processes)."""
+    popen = proc.popen if isinstance(proc, Proc) else proc
+    popen.send_signal(signal.SIGSTOP)
     try:
         yield
     finally:
-        proc.popen.send_signal(signal.SIGCONT)
+        popen.send_signal(signal.SIGCONT)
 
 
 # ----------------------------------------------------------------------------- frames
