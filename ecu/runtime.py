@@ -42,17 +42,18 @@ def run_ecu(
     """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``.
     ``wall_time`` collects the epoch time of every answered sensor frame (one per record row)."""
     sensor_id = core.sensor_id
-    send, recv, on_message, mono = bus.send, bus.recv, core.on_message, time.monotonic
+    send, recv, on_message = bus.send, bus.recv, core.on_message
+    # Times are the frames' receive timestamps (epoch s); the clock is read only on a timeout:
+    # inside the UML guest every clock read is a ~30 µs syscall.
     last_sensor: float | None = None
     try:
         while True:
             if should_stop():
                 return EcuExit("stopped")
             msg = recv(timeout=stale_s)
-            now = mono()
             if msg is None:
                 if last_sensor is not None:
-                    silent = now - last_sensor
+                    silent = time.time() - last_sensor
                     if silent >= idle_exit_s:
                         for out in core.stale():
                             send(out)
@@ -65,9 +66,9 @@ def run_ecu(
             for out in on_message(msg):
                 send(out)
             if wall_time is not None and len(core.rows) > rows:
-                wall_time.append(time.time())
+                wall_time.append(msg.timestamp)
             if msg.arbitration_id == sensor_id:
-                last_sensor = now
+                last_sensor = msg.timestamp
                 if after_answer is not None:
                     after_answer()
             if core.done:

@@ -104,13 +104,18 @@ def _percentiles(values: array[float]) -> dict[str, float] | None:
     }
 
 
-def wait_until(deadline: float) -> None:
-    """Sleep until ~200 µs before ``deadline`` (perf_counter), then spin."""
-    rest = deadline - time.perf_counter() - SPIN_S
+def wait_until(deadline: float) -> float:
+    """Sleep until ~200 µs before ``deadline`` (perf_counter), then spin; returns the time
+    seen on leaving (a clock read is a real syscall, ~30 µs, inside the UML guest)."""
+    perf = time.perf_counter
+    now = perf()
+    rest = deadline - now - SPIN_S
     if rest > 0:
         time.sleep(rest)
-    while time.perf_counter() < deadline:
-        pass
+        now = perf()
+    while now < deadline:
+        now = perf()
+    return now
 
 
 def handshake(loop: PlantLoop, bus: can.BusABC, timeout_s: float) -> None:
@@ -152,10 +157,12 @@ def run_plant(
     realtime = loop.mode == "realtime"
     rep = report if report is not None else TimingReport(mode=loop.mode, ticks_planned=n)
     lateness, latency, wall_time = rep.lateness_us, rep.latency_us, rep.wall_time
-    epoch = time.time
     send, recv, offer, perf = bus.send, bus.recv, loop.offer, time.perf_counter
     budget = REALTIME_ANSWER_BUDGET * dt
     start = perf()
+    # Epoch time from perf_counter without another clock read per tick (receive timestamps of
+    # python-can messages are epoch seconds: kernel SO_TIMESTAMP on vcan, the server's on rigbus).
+    epoch0 = time.time() - perf()
     t0 = start + 0.002  # first deadline: a little ahead, so tick 0 is not late by set-up
     k = 0
     try:
@@ -165,11 +172,10 @@ def run_plant(
                 break
             if realtime:
                 deadline = t0 + k * dt
-                wait_until(deadline)
-                now = perf()
+                now = wait_until(deadline)
                 late = now - deadline
                 lateness.append(late * 1e6)
-                wall_time.append(epoch())
+                wall_time.append(epoch0 + now)
                 if late > LATE_THRESHOLD_S:
                     rep.late_ticks += 1
                     loop.health.late_ticks = rep.late_ticks
@@ -183,21 +189,22 @@ def run_plant(
                 answer_by = now + wait
             for msg in loop.begin_tick(k):
                 send(msg)
-            sent = perf()
             if not loop.expect_answer:
-                answer_by = min(answer_by, sent + (budget if realtime else DEGRADED_WAIT_S))
+                answer_by = min(answer_by, now + (budget if realtime else DEGRADED_WAIT_S))
             fresh = False
-            while (remaining := answer_by - perf()) > 0:
+            remaining = answer_by - now
+            while remaining > 0:
                 got = recv(timeout=remaining)
                 if got is None:
                     break
-                msg = got
-                if offer(msg, k):
+                if offer(got, k):
                     fresh = True
-                    latency.append((perf() - sent) * 1e6)
+                    # answer's receive timestamp - tick start: sensor-to-actuator latency
+                    latency.append((got.timestamp - epoch0 - now) * 1e6)
                     break
                 if loop.answer_done:
                     break  # the answer came but is unusable: hold the last command
+                remaining = answer_by - perf()
             # only a tick that saw no answer at all (timed out) makes the next ones wait briefly
             loop.degraded = not fresh and not loop.answer_done and loop.expect_answer
             loop.finish_tick(k, fresh)

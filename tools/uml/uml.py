@@ -471,6 +471,10 @@ def run(
     boot = [
         stamp["linux"],
         f"mem={mem}",
+        # SECCOMP userspace instead of ptrace (UML >= 6.15): measured here, lockstep over vcan0
+        # 1110 -> 1430 ticks/s and a real-time run that keeps 1 kHz. CANRIG_UML_SECCOMP=off
+        # for the ptrace mode.
+        f"seccomp={os.environ.get('CANRIG_UML_SECCOMP', 'on')}",
         "root=/dev/root",
         "rootfstype=hostfs",
         "rootflags=/",
