@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import importlib.util
 import multiprocessing as mp
 import os
 import selectors
@@ -524,12 +523,13 @@ def _wait_drained(srv: BusServer, frames_in: int, timeout: float = 20.0) -> None
     raise AssertionError("receivers did not read their frames")
 
 
-_LOGGER_WITHOUT_PLUGINS = """
-import runpy, sys
-import can.io.logger
-can.io.logger._update_writer_plugins = lambda: None
+# `python -m can.logger`, with SIGINT turned back into KeyboardInterrupt: a shell that started
+# pytest in the background leaves SIGINT ignored, and Python then keeps it ignored.
+_LOGGER = """
+import runpy, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.argv[0] = "can.logger"
-runpy.run_module("can.logger", run_name="__main__")
+runpy.run_module("can.logger", run_name="__main__", alter_sys=True)
 """
 
 
@@ -537,11 +537,7 @@ def test_can_logger_records_frames_of_another_client(server: BusServer, tmp_path
     out = tmp_path / "out.log"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     args = ["-i", "rigbus", "-c", str(server.path), "--fd", "-f", str(out)]
-    cmd = [sys.executable, "-m", "can.logger", *args]
-    if importlib.util.find_spec("rig.rrd_writer") is None:
-        # can.Logger loads every registered writer; until the project's `.rrd` writer exists,
-        # run the same CLI with writer plugins off so this test still checks the interface.
-        cmd = [sys.executable, "-c", _LOGGER_WITHOUT_PLUGINS, *args]
+    cmd = [sys.executable, "-c", _LOGGER, *args]
     logger = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     try:
         assert logger.stdout is not None and logger.stderr is not None
