@@ -6,9 +6,11 @@ turns the processes' records into the run summary; it never touches the loop its
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -77,12 +79,36 @@ def iface_name(spec: BusSpec) -> str:
     return Path(channel).stem if "/" in channel else channel
 
 
+#: Receive buffer asked for the capture socket: a whole run's frames if the capture falls
+#: behind (the kernel drops silently on a full vcan socket; on the one-CPU UML guest it did).
+CAPTURE_RCVBUF = 64 << 20
+SO_RCVBUFFORCE = 33  # Linux: like SO_RCVBUF, past rmem_max (needs CAP_NET_ADMIN)
+
+
+def enlarge_receive_buffer(bus: can.BusABC, size: int = CAPTURE_RCVBUF) -> int:
+    """Grow the bus socket's receive buffer (forced when allowed); returns what it got."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return 0
+    if fd < 0:
+        return 0
+    with socket.socket(fileno=os.dup(fd)) as s:
+        try:
+            s.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, size)
+        except OSError:
+            with contextlib.suppress(OSError):
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        return int(s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+
+
 class Capture:
     """Every frame on the bus, kept raw while the run lasts, written candump -L at the end."""
 
     def __init__(self, spec: BusSpec, db_path: Path) -> None:
         self.spec = spec
         self.bus = open_bus(str(spec), fd=True)
+        enlarge_receive_buffer(self.bus)
         self.frames: list[can.Message] = []
         self.sim_time = 0.0
         self._stop = threading.Event()
@@ -110,9 +136,14 @@ class Capture:
                 self.sim_time = float(values["SimTime"])  # type: ignore[call-overload, arg-type]
 
     def stop(self) -> None:
-        time.sleep(0.05)  # the last frames in flight
+        """Read what is still queued (the processes have ended), then close."""
         self._stop.set()
         self._thread.join(2.0)
+        try:
+            while (msg := self.bus.recv(timeout=0.2)) is not None:
+                self.frames.append(msg)
+        except can.CanError:
+            pass
         self.bus.shutdown()
 
     def write(self, path: Path) -> None:
@@ -139,9 +170,11 @@ class Capture:
                 "worst_cycle_ms": round(row.worst_cycle * 1e3, 4),
                 "e2e_errors": {k.name: n for k, n in row.e2e.items()},
             }
+        sensors = load_dbc(db_path).get_message_by_name("RIG_Sensors")
         return {
             "spec": str(self.spec),
             "frames": stats.frames,
+            "sensor_frames": sum(1 for m in self.frames if m.arbitration_id == sensors.frame_id),
             "load_percent_wall": round(stats.load_percent(), 3),
             "ids": ids,
             "e2e_errors": sum(r.e2e_errors for r in stats.rows()),
@@ -386,6 +419,11 @@ def _finish(
         )
     if timing.get("actuator_errors"):
         problems.append(f"{timing['actuator_errors']} actuator frames failed E2E checks")
+    sent = timing.get("ticks_run", 0) - timing.get("sensors_dropped", 0)
+    if bus is not None and bus["sensor_frames"] < sent:
+        problems.append(
+            f"the capture missed frames: {bus['sensor_frames']} of {sent} sensor frames recorded"
+        )
     if opts.mode == "lockstep" and timing.get("stale_ticks"):
         problems.append(f"{timing['stale_ticks']} lockstep ticks without a fresh answer")
     summary["health"] = {"healthy": not problems, "problems": problems}

@@ -92,6 +92,7 @@ class HealthCounters:
     late_answers: int = 0  # valid actuator frames answering an older tick
     late_ticks: int = 0  # real time: ticks started late (set by the runner)
     injected: int = 0  # frames dropped or corrupted by injected faults
+    sensors_dropped: int = 0  # of which sensor frames never sent
 
 
 class PlantLoop:
@@ -126,8 +127,11 @@ class PlantLoop:
         #: Set when tick k's answer came but is unusable (failed E2E, or dropped by a fault):
         #: nothing better will come for this tick, so the runner stops waiting.
         self.answer_done = False
-        #: True after a tick whose wait ended with no actuator frame at all (an ECU that may be
-        #: gone): the next ticks wait only briefly, so a dead ECU costs little wall time.
+        #: Set when any actuator frame arrived during tick k (fresh, late, invalid or dropped).
+        self.answer_seen = False
+        #: True after a tick that saw no actuator frame at all (an ECU that may be gone): the
+        #: next ticks wait only briefly, so a dead ECU costs little wall time. A late answer
+        #: means the ECU is alive but behind: then the plant waits for it again.
         self.degraded = False
         self.n_ticks = scenario.n_ticks
         self.dt = scenario.dt
@@ -159,9 +163,11 @@ class PlantLoop:
         sensors = self._sensors.message_for(values)
         self.expect_answer = True
         self.answer_done = False
+        self.answer_seen = False
         fault = self._fault(SENSORS, k)
         if fault == "drop":
             self.expect_answer = False
+            self.health.sensors_dropped += 1
             out = []
         else:
             out = [_corrupted(sensors) if fault == "corrupt" else sensors]
@@ -204,6 +210,7 @@ class PlantLoop:
         rx = self._actuator_rx
         if msg.arbitration_id != rx.frame_id or msg.is_extended_id:
             return False  # other traffic on the bus does not concern the plant
+        self.answer_seen = True
         fault = self._fault(ACTUATOR, k)
         if fault == "drop":
             self.answer_done = True

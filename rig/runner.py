@@ -82,6 +82,7 @@ class TimingReport:
             "timeout_ticks": loop.timeout_ticks,
             "injected_faults": [f.__dict__ for f in loop.faults],
             "injected_frames": h.injected,
+            "sensors_dropped": h.sensors_dropped,
             "interrupted": self.interrupted,
         }
         out["lateness_us"] = _percentiles(self.lateness_us) if self.mode == "realtime" else None
@@ -205,8 +206,8 @@ def run_plant(
                 if loop.answer_done:
                     break  # the answer came but is unusable: hold the last command
                 remaining = answer_by - perf()
-            # only a tick that saw no answer at all (timed out) makes the next ones wait briefly
-            loop.degraded = not fresh and not loop.answer_done and loop.expect_answer
+            # only a tick that saw no actuator frame at all makes the next ones wait briefly
+            loop.degraded = loop.expect_answer and not loop.answer_seen
             loop.finish_tick(k, fresh)
             if on_tick is not None:
                 on_tick(k)
