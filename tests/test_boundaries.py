@@ -46,3 +46,15 @@ def test_ecu_imports_only_shared_rig_modules() -> None:
         if (hits := forbidden_imports(f.read_text(encoding="utf-8")))
     }
     assert not bad, f"ecu/ imports plant-side rig modules: {bad}"
+
+
+def test_ecu_nominal_model_defaults_to_the_plants_table_1() -> None:
+    """The ECU keeps its own calibration (it may not import the plant), so the two copies of
+    Table 1 must agree by default; a scenario may make them differ on purpose."""
+    from ecu.calibration import ControllerParams
+    from rig.params import ActuatorParams, VehicleParams
+
+    c, v = ControllerParams(), VehicleParams()
+    for name in ("a", "b", "ksf", "ksr", "knsf", "knsr", "csf", "csr"):
+        assert getattr(c, name) == getattr(v, name), name
+    assert c.u_max == ActuatorParams().u_max

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import math
 from typing import Any
 
+from rig.cli._args import add_scenario_arguments, scenario_from_args
 from rig.errors import RigError
-from rig.scenario import CASES, CONTROLLERS, IMPLS, ROADS, SPLITS, Scenario
 from rig.summary import make_summary, summary_json, write_summary
 
 #: Metric -> unit, in the order of the human table.
@@ -30,32 +29,6 @@ UNITS: dict[str, str] = {
     "constraints_ok": "",
 }
 
-#: CLI option -> Scenario field.
-_FIELDS = ("road", "case", "controller", "duration", "impl", "delay_ticks", "substeps", "split")
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def _int_at_least(low: int) -> Any:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-        return value
-
-    return parse
-
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -63,28 +36,10 @@ def add_subparser(subparsers: Any) -> None:
         help="offline simulation of one scenario (continuous | zoh | hil)",
         description=__doc__,
     )
-    p.add_argument("--road", choices=ROADS, help="road input (sec 4; default bump)")
-    p.add_argument("--case", choices=CASES, help="initial state case (default II)")
-    p.add_argument("--controller", choices=CONTROLLERS, help="control law (default qlf)")
-    p.add_argument("--duration", type=_positive_float, help="simulated seconds (default 5)")
-    p.add_argument("--impl", choices=IMPLS, help="continuous | zoh (default) | hil")
-    p.add_argument("--delay-ticks", type=_int_at_least(0), help="transport delay, ticks")
-    p.add_argument("--substeps", type=_int_at_least(1), help="RK4 substeps per 1 ms tick")
-    p.add_argument("--split", choices=SPLITS, help="wheel force split: exact (default) | paper")
-    p.add_argument("--seed", type=_int_at_least(0), help="random road seed")
-    p.add_argument("--scenario", metavar="FILE.toml", help="scenario file; options override it")
+    add_scenario_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary JSON")
     p.add_argument("--out", metavar="FILE.json", help="write the summary JSON to FILE")
     p.set_defaults(func=run)
-
-
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """The scenario file (if any), then every option given on the command line."""
-    base = Scenario.from_toml(args.scenario) if args.scenario else Scenario()
-    changes = {f: getattr(args, f) for f in _FIELDS if getattr(args, f) is not None}
-    if args.seed is not None:
-        changes["seed"] = args.seed
-    return base.replace(**changes)
 
 
 def format_table(summary: dict[str, Any]) -> str:
