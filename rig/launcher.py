@@ -82,6 +82,8 @@ def iface_name(spec: BusSpec) -> str:
 #: Receive buffer asked for the capture socket: a whole run's frames if the capture falls
 #: behind (the kernel drops silently on a full vcan socket; on the one-CPU UML guest it did).
 CAPTURE_RCVBUF = 64 << 20
+#: At most this long reading what the capture socket still holds after the run.
+CAPTURE_DRAIN_S = 3.0
 SO_RCVBUFFORCE = 33  # Linux: like SO_RCVBUF, past rmem_max (needs CAP_NET_ADMIN)
 
 
@@ -136,11 +138,13 @@ class Capture:
                 self.sim_time = float(values["SimTime"])  # type: ignore[call-overload, arg-type]
 
     def stop(self) -> None:
-        """Read what is still queued (the processes have ended), then close."""
+        """Read what is still queued (the processes have ended), then close. Bounded: other
+        senders may keep the bus busy (a shared vcan0)."""
         self._stop.set()
         self._thread.join(2.0)
+        until = time.monotonic() + CAPTURE_DRAIN_S
         try:
-            while (msg := self.bus.recv(timeout=0.2)) is not None:
+            while time.monotonic() < until and (msg := self.bus.recv(timeout=0.2)) is not None:
                 self.frames.append(msg)
         except can.CanError:
             pass
