@@ -76,11 +76,17 @@ class EcuCore:
         #: One row per answered tick: (tick, t, *Diagnostics) - the ECU record.
         self.rows: list[tuple[float, ...]] = []
 
-    def on_message(self, msg: can.Message) -> list[can.Message]:
-        """The frames to send in reply to ``msg`` (empty for frames the ECU ignores)."""
+    def on_message(self, msg: can.Message, *, reply: bool = True) -> list[can.Message]:
+        """The frames to send in reply to ``msg`` (empty for frames the ECU ignores).
+
+        ``reply=False``: a sensor frame already overtaken by a newer one in the receive queue
+        is checked and stepped through the controller (its estimates integrate every tick) but
+        not answered: the plant has moved on, and answering the backlog would keep the ECU one
+        frame behind for good."""
         fid = msg.arbitration_id
         if fid == self._sensors.frame_id and not msg.is_extended_id:
-            return self._on_sensors(msg)
+            out = self._on_sensors(msg)
+            return out if reply else []
         if fid == self.codec[RIG_STATUS].frame_id and not msg.is_extended_id:
             status, values = self.codec[RIG_STATUS].decode(msg.data)
             if status.accepted:

@@ -62,15 +62,25 @@ def run_ecu(
                         for out in core.stale():
                             send(out)
                 continue
-            rows = len(core.rows)
-            for out in on_message(msg):
-                send(out)
-            if wall_time is not None and len(core.rows) > rows:
-                wall_time.append(msg.timestamp)
-            if msg.arbitration_id == sensor_id:
-                last_sensor = msg.timestamp
-                if after_answer is not None:
-                    after_answer()
+            batch = [msg]
+            if core.plant_realtime and msg.arbitration_id == sensor_id:
+                # Real time: take what is already queued and answer only the newest sensor
+                # frame (a mailbox, as a CAN controller has). In lockstep the plant sends the
+                # next frame only after this answer, so there is never a backlog to skip.
+                while (more := recv(timeout=0.0)) is not None:
+                    batch.append(more)
+            sensors_at = [i for i, m in enumerate(batch) if m.arbitration_id == sensor_id]
+            newest = sensors_at[-1] if sensors_at else 0
+            for i, m in enumerate(batch):
+                rows = len(core.rows)
+                for out in on_message(m, reply=i >= newest):
+                    send(out)
+                if wall_time is not None and len(core.rows) > rows:
+                    wall_time.append(m.timestamp)
+                if m.arbitration_id == sensor_id:
+                    last_sensor = m.timestamp
+                    if after_answer is not None:
+                        after_answer()
             if core.done:
                 return EcuExit("done")
     except can.CanError as exc:

@@ -22,8 +22,9 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--bus", default="rigbus")
     args = ap.parse_args()
-    sc = Scenario().replace(road="random", case="II", controller="qlf", duration=args.duration,
-                            impl="hil")  # fmt: skip
+    sc = Scenario().replace(
+        road="random", case="II", controller="qlf", duration=args.duration, impl="hil"
+    )
     n = sc.n_ticks
     t0 = time.perf_counter()
     simulate(sc)
@@ -31,14 +32,22 @@ def main() -> None:
     print(f"offline hil (one process):        {offline:9.0f} ticks/s")
     rates = {}
     with tempfile.TemporaryDirectory(prefix="canrig-bench-") as tmp:
-        for label, capture in (("over the bus, no capture", False), ("over the bus, capture", True)):
-            run = launch(sc, Path(tmp) / label.replace(" ", "_"),
-                         LaunchOptions(bus=args.bus, capture=capture, rerun=False, progress=False))  # fmt: skip
+        for label, capture in (
+            ("over the bus, no capture", False),
+            ("over the bus, capture", True),
+        ):
+            run = launch(
+                sc,
+                Path(tmp) / label.replace(" ", "_"),
+                LaunchOptions(bus=args.bus, capture=capture, rerun=False, progress=False),
+            )
             t = run.summary["timing"]
             rates[label] = t["ticks_per_s"]
             lat = t["latency_us"]
-            print(f"{label + ':':33} {t['ticks_per_s']:9.0f} ticks/s, sensor->actuator latency "
-                  f"p50 {lat['p50']} µs, p99 {lat['p99']} µs ({args.bus})")  # fmt: skip
+            print(
+                f"{label + ':':33} {t['ticks_per_s']:9.0f} ticks/s, sensor->actuator latency "
+                f"p50 {lat['p50']} µs, p99 {lat['p99']} µs ({args.bus})"
+            )
     for label, rate in rates.items():
         print(f"ratio offline / {label}: {offline / rate:.2f}")
     print(f"real-time headroom (no capture): {rates['over the bus, no capture'] / 1000:.1f}x 1 kHz")

@@ -32,12 +32,19 @@ def main() -> int:
             for case in MATRIX_CASES:
                 for ctrl in MATRIX_CONTROLLERS:
                     sc = Scenario().replace(
-                        road=road, case=case, controller=ctrl, duration=args.duration,
-                        delay_ticks=args.delay_ticks, impl="hil",
-                    )  # fmt: skip
+                        road=road,
+                        case=case,
+                        controller=ctrl,
+                        duration=args.duration,
+                        delay_ticks=args.delay_ticks,
+                        impl="hil",
+                    )
                     t0 = time.perf_counter()
-                    run = launch(sc, Path(tmp) / f"{road}-{case}-{ctrl}",
-                                 LaunchOptions(bus=args.bus, progress=False, rerun=False))  # fmt: skip
+                    run = launch(
+                        sc,
+                        Path(tmp) / f"{road}-{case}-{ctrl}",
+                        LaunchOptions(bus=args.bus, progress=False, rerun=False),
+                    )
                     wall = time.perf_counter() - t0
                     offline = make_summary("sim", sc, *simulate(sc))
                     try:
