@@ -103,3 +103,33 @@ def test_live_stream_to_a_viewer_merges_plant_and_ecu(tmp_path: Path) -> None:
         schema = client.get_recording_schema(recordings[0].store_id, paths_only=True)
         paths = {e.entity_path for e in schema.entities}
         assert {"/plant/travel/front", "/ecu/error/e1", "/halfcar/car"} <= paths
+
+
+def test_rig_launch_connect_streams_the_run_live(tmp_path: Path, canrig_bus: str) -> None:
+    """rig launch --connect URL: plant, ECU and bus streams reach a running viewer as one
+    recording, and the run folder still gets its .rrd files."""
+    _vulkan_or_skip()
+    import time
+
+    with screenshot.headless_viewer("800x600", tmp_path / "viewer.log") as (proc, port):
+        client = screenshot.connect(port, proc, 60.0)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        out = tmp_path / "run"
+        r = subprocess.run(
+            [sys.executable, "-m", "rig.cli.main", "launch", "--bus", canrig_bus, "--duration",
+             "0.5", "--connect", url, "--out", str(out), "--quiet"],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert sorted(p.name for p in out.glob("*.rrd")) == ["bus.rrd", "ecu.rrd", "plant.rrd"]
+        deadline = time.monotonic() + 60
+        paths: set[str] = set()
+        while time.monotonic() < deadline:
+            recs = [x for x in client.get_state().recordings if "run-" in x.store_id]
+            if len(recs) == 1:
+                schema = client.get_recording_schema(recs[0].store_id, paths_only=True)
+                paths = {e.entity_path for e in schema.entities}
+                if {"/plant/travel/front", "/ecu/error/e1", "/summary/bus"} <= paths:
+                    break
+            time.sleep(0.2)
+        assert {"/plant/travel/front", "/ecu/error/e1", "/summary/bus"} <= paths, paths
