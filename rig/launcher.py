@@ -49,6 +49,31 @@ class LaunchOptions:
     progress: bool = True
     extra_plant_args: Sequence[str] = ()
     extra_ecu_args: Sequence[str] = ()
+    #: CPU to pin the plant, the ECU and a bus server started here to (None: no pinning;
+    #: ``AUTO_CPU``: the last CPU this process may use). One vCPU ping-pong is ~5 µs against
+    #: 25-60 µs across vCPUs (machine.md); measured here: lockstep 3300 -> 6200 ticks/s.
+    pin: int | None = -1
+
+
+AUTO_CPU = -1
+
+
+def pin_cpu(choice: int | None) -> int | None:
+    """The CPU ``LaunchOptions.pin`` names, or None (no pinning, or one CPU only)."""
+    if choice is None or not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if choice == AUTO_CPU:
+        return allowed[-1] if len(allowed) > 1 else None
+    if choice not in allowed:
+        raise RigError(f"--pin {choice}: this process may only use CPUs {allowed}")
+    return choice
+
+
+def _pin(pid: int, cpu: int | None) -> None:
+    if cpu is not None:
+        with contextlib.suppress(OSError):  # the process may have exited already
+            os.sched_setaffinity(pid, {cpu})
 
 
 @dataclass
@@ -232,7 +257,10 @@ def launch(
     folder.mkdir(parents=True, exist_ok=True)
     db = dbc_path(opts.dbc).resolve()
     load_dbc(db)  # fail early, naming the file, before any process starts
+    cpu = pin_cpu(opts.pin)
     spec, server = resolve_bus(opts.bus)
+    if server is not None:
+        _pin(server.pid, cpu)
     (folder / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
     capture = Capture(spec, db) if opts.capture else None
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -282,6 +310,7 @@ def launch(
             procs[name] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env
             )
+            _pin(procs[name].pid, cpu)
         if on_started is not None:
             on_started(procs)
         plant, ecu = procs["plant"], procs["ecu"]

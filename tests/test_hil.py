@@ -201,6 +201,8 @@ def test_matrix_mode_writes_a_comparison_table(canrig_bus: str, tmp_path: Path) 
         (["--bus", "nosuchbus:x"], "bad bus spec"),
         (["--fault", "drop:NOPE:1-2"], "bad fault"),
         (["--scenario", "/nonexistent.toml"], "nonexistent.toml"),
+        (["--pin", "999"], "--pin 999: this process may only use CPUs"),
+        (["--pin", "fast"], "--pin 'fast': give a CPU number, auto or none"),
     ],
 )
 def test_launch_bad_input_is_a_clear_error(args: list[str], message: str) -> None:

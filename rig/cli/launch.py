@@ -49,6 +49,9 @@ def add_subparser(subparsers: Any) -> None:
                    help="plant fail-safe timeout in ticks (default 5)")  # fmt: skip
     p.add_argument("--fault", action="append", default=[], metavar="KIND:FRAME:START-END",
                    help="plant-side fault injection, e.g. drop:ECU_Actuator:2.0-2.5")  # fmt: skip
+    p.add_argument("--pin", default="auto", metavar="CPU|auto|none",
+                   help="pin plant, ECU and a bus server started here to one CPU (default auto: "
+                        "the last CPU; one-CPU ping-pong is several times faster)")  # fmt: skip
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<name>)")
     p.add_argument("--no-capture", action="store_true", help="no candump capture.log")
     p.add_argument("--all", action="store_true", help="the paper's roads x cases x controllers")
@@ -61,6 +64,19 @@ def add_subparser(subparsers: Any) -> None:
     g.add_argument("--no-rerun", action="store_true", help="no rerun recordings at all")
     p.add_argument("--json", action="store_true", help="print the summary JSON")
     p.set_defaults(func=run)
+
+
+def _pin_option(text: str) -> int | None:
+    from rig.launcher import AUTO_CPU
+
+    if text == "auto":
+        return AUTO_CPU
+    if text == "none":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise RigError(f"--pin {text!r}: give a CPU number, auto or none") from None
 
 
 def _default_folder(name: str) -> Path:
@@ -130,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         bus=args.bus, mode=args.mode, dbc=args.dbc, timeout_ticks=args.timeout_ticks,
         capture=not args.no_capture, progress=not args.quiet,
         extra_plant_args=[a for f in args.fault for a in ("--fault", f)],
-        rerun=not args.no_rerun, connect=args.connect,
+        rerun=not args.no_rerun, connect=args.connect, pin=_pin_option(args.pin),
         spawn=(args.spawn or args.rerun) and not args.connect,
     )  # fmt: skip
     if args.no_rerun and (args.rerun or args.spawn or args.connect):
