@@ -263,6 +263,14 @@ def launch(
         _pin(server.pid, cpu)
     (folder / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
     capture = Capture(spec, db) if opts.capture else None
+    try:
+        _refuse_busy_bus(capture.bus if capture is not None else None, spec, db)
+    except RigError:
+        if capture is not None:
+            capture.bus.shutdown()
+        if server is not None:
+            server.stop()
+        raise
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: list[IO[bytes]] = []
     interrupted = {"sig": 0}
@@ -346,6 +354,32 @@ def launch(
     if opts.rerun:
         _record_bus(result, capture, run_id, viewer)
     return result
+
+
+#: How long the launcher listens for another rig's sensor frames before starting its own.
+BUSY_LISTEN_S = 0.1
+
+
+def _refuse_busy_bus(bus: can.BusABC | None, spec: BusSpec, db: Path) -> None:
+    """Two plants on one bus send the same IDs; the ECUs would see each other's frames (E2E
+    errors everywhere). Like a CAN node checking its bus before joining, look first."""
+    own = bus is None
+    if own:
+        bus = open_bus(str(spec), fd=True)
+    assert bus is not None
+    sensors = load_dbc(db).get_message_by_name("RIG_Sensors").frame_id
+    try:
+        until = time.monotonic() + BUSY_LISTEN_S
+        while (left := until - time.monotonic()) > 0:
+            msg = bus.recv(timeout=left)
+            if msg is not None and msg.arbitration_id == sensors:
+                raise RigError(
+                    f"another rig is running on bus {spec}: its RIG_Sensors frames (0x{sensors:X})"
+                    " are on the bus. Stop it, or give this run its own bus (--bus rigbus:NAME)"
+                )
+    finally:
+        if own:
+            bus.shutdown()
 
 
 def _viewer_url(opts: LaunchOptions) -> str | None:

@@ -232,3 +232,19 @@ def test_hil_recordings_hold_every_tick_and_the_summary_numbers(hil_run: Any) ->
     assert float(np.sqrt(np.mean(acc**2))) == pytest.approx(m["rms_zc_acc"], rel=1e-12)
     assert ecu["/ecu/theta/theta1_hat"][1][-1, 0] == m["theta1_hat_end"]
     assert ecu["/ecu/theta/theta1_hat"][0].size == 1300
+
+
+def test_a_second_rig_on_a_busy_bus_is_refused_and_disturbs_nothing(
+    hil_run: Any, can_client: Any, canrig_bus: str
+) -> None:
+    results: dict[str, Any] = {}
+    first = threading.Thread(target=lambda: results.update(run=hil_run(duration=3.0)))
+    first.start()
+    wait_for_signal(can_client, "RIG_Status", "SimTime", lambda t: t >= 0.2, timeout=30)
+    r = _rig("launch", "--bus", canrig_bus, "--duration", "0.5", "--quiet")
+    first.join(60)
+    assert r.returncode == 2
+    assert "another rig is running on bus" in r.stderr and "Traceback" not in r.stderr
+    run = results["run"]
+    assert run.healthy, run.problems  # the refused launch only listened
+    assert run.summary["bus"]["e2e_errors"] == 0
