@@ -25,7 +25,7 @@ import can.interfaces.virtual as virtual
 import pytest
 
 from rig import busload
-from rig.bus.server import BusServer
+from rig.bus.server import BusServer, serving
 from rig.cli.main import main
 from rig.codec import Codec
 from rig.dbc import DEFAULT_DBC, load_dbc
@@ -806,13 +806,8 @@ def test_user_mistakes_exit_2_without_traceback(
 
 @pytest.fixture
 def rigbus(tmp_path: Path) -> Iterator[BusServer]:
-    srv = BusServer(tmp_path / "mon.sock", verbose=False)
-    srv.start()
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    yield srv
-    srv.stop()
-    thread.join(10)
+    with serving(tmp_path / "mon.sock", verbose=False) as srv:
+        yield srv
 
 
 def _clients(srv: BusServer) -> int:

@@ -28,7 +28,7 @@ import can
 import pytest
 
 from rig.bus import protocol as p
-from rig.bus.server import BusServer
+from rig.bus.server import BusServer, serving
 
 CTX = mp.get_context("spawn")
 END_ID = 0x7FF  # every peer ends with a frame of this id whose data is its name
@@ -126,14 +126,8 @@ def _run_peers(
 @pytest.fixture
 def server(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[BusServer]:
     opts = getattr(request, "param", {})
-    srv = BusServer(tmp_path / "b.sock", verbose=False, **opts)
-    srv.start()
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    yield srv
-    srv.stop()
-    thread.join(10)
-    assert not thread.is_alive()
+    with serving(tmp_path / "b.sock", verbose=False, **opts) as srv:
+        yield srv
 
 
 def _payloads(prefix: int, n: int) -> list[dict[str, Any]]:

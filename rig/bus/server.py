@@ -18,8 +18,10 @@ import stat
 import struct
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from rig.bus import protocol as p
 from rig.errors import RigError
@@ -496,3 +498,22 @@ class BusServer:
                 client.drops,
                 len(self._clients),
             )
+
+
+@contextlib.contextmanager
+def serving(path: Path, **options: Any) -> Iterator[BusServer]:
+    """A ``BusServer`` at ``path`` serving in a daemon thread for the body of the ``with``
+    (tests, or embedding the bus in another program); stopped and joined on exit."""
+    import threading
+
+    server = BusServer(path, **options)
+    server.start()
+    thread = threading.Thread(target=server.serve_forever, name="rigbus", daemon=True)
+    thread.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+        thread.join(10)
+        if thread.is_alive():
+            raise RuntimeError(f"rig bus server at {path} did not stop within 10 s")
