@@ -14,6 +14,7 @@ import numpy as np
 
 from ecu.controllers import BarrierViolation, Command, Controller, Diagnostics, Measurement
 from rig.codec import Codec, E2EStatus
+from rig.dbc import choice, choices
 from rig.errors import RigError
 
 SENSORS = "RIG_Sensors"
@@ -21,12 +22,6 @@ ACTUATOR = "ECU_Actuator"
 ECU_STATUS = "ECU_Status"
 RIG_STATUS = "RIG_Status"
 
-#: ECU_Status.Controller / .State values (VAL_ tables of the DBC).
-CONTROLLER_CODES = {"passive": 0, "blf": 1, "qlf": 2}
-STATE_INIT, STATE_RUN, STATE_STALE, STATE_E2E, STATE_LAW = 0, 1, 2, 3, 4
-#: RIG_Status.State "done": the run is over, the ECU may stop.
-RIG_STATE_INIT, RIG_STATE_DONE = 0, 3
-RIG_MODE_REALTIME = 1
 
 #: Fields of the ECU record: the answered tick, its time and the controller's diagnostics.
 RECORD_FIELDS: tuple[str, ...] = ("tick", "t", *Diagnostics._fields)
@@ -67,7 +62,14 @@ class EcuCore:
         self._actuator = codec[ACTUATOR]
         self._status = codec[ECU_STATUS]
         self.sensor_id = self._sensors.frame_id
-        self.state = STATE_INIT
+        # enum values from the DBC's VAL_ tables (ECU_Status.State/Controller, RIG_Status.*)
+        self._states = choices(self._status.message, "State")
+        self._controller_code = choice(self._status.message, "Controller", kind)
+        rig_status = codec[RIG_STATUS].message
+        self._rig_init = choice(rig_status, "State", "init")
+        self._rig_done = choice(rig_status, "State", "done")
+        self._rig_realtime = choice(rig_status, "Mode", "realtime")
+        self.state = self._states["init"]
         self.done = False
         #: RIG_Status.Mode: 0 lockstep, 1 real time. In lockstep the plant owns all timing, so
         #: wall-clock silence means a busy plant, not a stale stream (no fail-safe from it).
@@ -90,11 +92,11 @@ class EcuCore:
         if fid == self.codec[RIG_STATUS].frame_id and not msg.is_extended_id:
             status, values = self.codec[RIG_STATUS].decode(msg.data)
             if status.accepted:
-                self.plant_realtime = int(values["Mode"]) == RIG_MODE_REALTIME
+                self.plant_realtime = int(values["Mode"]) == self._rig_realtime
                 state = int(values["State"])
-                if state == RIG_STATE_DONE:
+                if state == self._rig_done:
                     self.done = True
-                elif state == RIG_STATE_INIT:
+                elif state == self._rig_init:
                     return [self.status_message()]  # handshake: "an ECU is listening"
         return []
 
@@ -106,12 +108,12 @@ class EcuCore:
             # A corrupted or out-of-sequence measurement is not acted on: command zero force.
             c.sensor_rejected += 1
             c.failsafe_answers += 1
-            self.state = STATE_E2E
+            self.state = self._states["failsafe_e2e"]
             if status in (E2EStatus.WRONG_LENGTH, E2EStatus.CRC_ERROR):
                 return []  # no trustworthy Tick to answer
             return [self.actuator_message(int(values["Tick"]), 0.0, 0.0)]
         c.sensor_frames += 1
-        self.state = STATE_RUN
+        self.state = self._states["run"]
         tick = int(values["Tick"])
         y = Measurement(*(values[name] for name in STATE_SIGNALS))
         t = tick * self.dt
@@ -121,7 +123,7 @@ class EcuCore:
             # BLF is undefined on/over its barrier: the ECU's safe state is zero force
             cmd = Command(0.0, 0.0)
             c.failsafe_answers += 1
-            self.state = STATE_LAW
+            self.state = self._states["failsafe_law"]
         self.rows.append((tick, t, *self.controller.diag))
         out = [self.actuator_message(tick, cmd.uf, cmd.ur)]
         if tick % self.status_every == 0:
@@ -135,9 +137,9 @@ class EcuCore:
 
     def stale(self) -> list[can.Message]:
         """No sensor frame for too long: go to fail-safe and command zero force once."""
-        if self.state == STATE_STALE:
+        if self.state == self._states["failsafe_stale"]:
             return []
-        self.state = STATE_STALE
+        self.state = self._states["failsafe_stale"]
         self.counters.stale_events += 1
         # Echo the last answered tick, never a future one: in lockstep a stalled plant takes
         # this as a late answer (zero held) and the real answer to its next tick still wins.
@@ -153,7 +155,7 @@ class EcuCore:
         d = self.controller.diag
         return self._status.message_for(
             {
-                "Controller": CONTROLLER_CODES[self.kind],
+                "Controller": self._controller_code,
                 "State": self.state,
                 "SensorErrors": self.counters.sensor_rejected,
                 "Theta1Hat": d.theta1_hat,

@@ -7,7 +7,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import cantools
-from cantools.database.can import Database
+from cantools.database.can import Database, Message
 
 from rig.errors import RigError
 from rig.typechecking import StringPathLike
@@ -39,3 +39,27 @@ def _load(path: Path) -> Database:
 def load_dbc(path: StringPathLike | None = None) -> Database:
     """Load (and cache) the DBC; errors name the file and what to do."""
     return _load(dbc_path(path).resolve())
+
+
+def choices(message: Message, signal: str) -> dict[str, int]:
+    """The VAL_ table of ``message.signal`` as label -> raw value (the DBC names every state
+    and enum that travels on the bus; code looks them up instead of repeating the numbers)."""
+    try:
+        table = message.get_signal_by_name(signal).choices
+    except KeyError:
+        raise RigError(f"DBC frame {message.name} has no signal {signal!r}") from None
+    if not table:
+        raise RigError(f"DBC signal {message.name}.{signal} has no VAL_ table: declare its values")
+    return {str(label): int(value) for value, label in table.items()}
+
+
+def choice(message: Message, signal: str, label: str) -> int:
+    """The raw value of ``label`` in the VAL_ table of ``message.signal``."""
+    table = choices(message, signal)
+    try:
+        return table[label]
+    except KeyError:
+        raise RigError(
+            f"DBC signal {message.name}.{signal} has no value {label!r}: "
+            f"its VAL_ table has {', '.join(table)}"
+        ) from None

@@ -352,7 +352,7 @@ def launch(
             server.stop()
     result = _finish(scenario, folder, opts, procs, capture, db, interrupted["sig"])
     if opts.rerun:
-        _record_bus(result, capture, run_id, viewer)
+        _record_bus(result, capture, run_id, viewer, db)
     return result
 
 
@@ -398,7 +398,7 @@ def _viewer_url(opts: LaunchOptions) -> str | None:
 
 
 def _record_bus(
-    result: RunResult, capture: Capture | None, run_id: str, viewer: str | None
+    result: RunResult, capture: Capture | None, run_id: str, viewer: str | None, db: Path
 ) -> None:
     """``bus.rrd``: per-ID cycle times over simulated time from the capture, and the summary."""
     from rig.recording import RunRecorder
@@ -407,15 +407,15 @@ def _record_bus(
     dt = float(scenario["dt"])
     with RunRecorder(run_id, "bus", result.folder, connect=viewer, dt=dt) as rec:
         if capture is not None and capture.frames:
-            _log_cycle_times(rec, capture, dt)
+            _log_cycle_times(rec, capture, dt, db)
         rec.summary(result.summary)
         for problem in result.problems:
             rec.event(int(result.summary["metrics"].get("ticks", 0)), problem, level="ERROR")
 
 
-def _log_cycle_times(rec: Any, capture: Capture, dt: float) -> None:
+def _log_cycle_times(rec: Any, capture: Capture, dt: float, db_path: Path) -> None:
     """Mean wall-clock period of every frame ID per 100 ms of simulated time (bus panel)."""
-    db = load_dbc(dbc_path(None))
+    db = load_dbc(db_path)
     names = {m.frame_id: m.name for m in db.messages}
     sensors = db.get_message_by_name("RIG_Sensors")
     tick = 0

@@ -20,17 +20,15 @@ from ecu.controllers import make_controller
 from ecu.core import ACTUATOR, RIG_STATUS, SENSORS, STATE_SIGNALS, EcuCore, cycle_time_s
 from rig.actuators import ActuatorModel
 from rig.codec import Codec
-from rig.dbc import load_dbc
+from rig.dbc import choice, choices, load_dbc
 from rig.errors import RigError
 from rig.plant import Plant
 from rig.roads import make_road
-from rig.scenario import CASES, Scenario
+from rig.scenario import Scenario
 from rig.summary import PLANT_FIELDS, FloatArray, Record, record_from_rows
 
 #: Default fail-safe timeout: ticks without a fresh valid actuator frame before zero force.
 DEFAULT_TIMEOUT_TICKS = 5
-#: RIG_Status.State values (VAL_ table of the DBC).
-RIG_INIT, RIG_RUN, RIG_FAILSAFE, RIG_DONE = 0, 1, 2, 3
 MODES = ("lockstep", "realtime")
 
 
@@ -151,8 +149,13 @@ class PlantLoop:
         self.rows: list[tuple[float, ...]] = []
         #: (tick, text, level) of fail-safe entries/exits, for logs and the rerun recording.
         self.events: list[tuple[int, str, str]] = []
-        self._road_code = {"flat": 0, "bump": 1, "random": 2, "periodic": 3}[scenario.road]
-        self._case_code = CASES.index(scenario.case) + 1
+        # enum values from the DBC's VAL_ tables of RIG_Status
+        status = self._status.message
+        self._road_code = choice(status, "Road", scenario.road)
+        self._case_code = choice(status, "Case", scenario.case)
+        self._mode_code = choice(status, "Mode", mode)
+        #: RIG_Status.State values: init, run, failsafe, done
+        self.states = choices(status, "State")
 
     # ------------------------------------------------------------------ frames
     def begin_tick(self, k: int) -> list[can.Message]:
@@ -172,7 +175,8 @@ class PlantLoop:
         else:
             out = [_corrupted(sensors) if fault == "corrupt" else sensors]
         if k % self.status_every == 0:
-            out.append(self.status_message(k, RIG_FAILSAFE if self.failsafe else RIG_RUN))
+            state = self.states["failsafe" if self.failsafe else "run"]
+            out.append(self.status_message(k, state))
         return out
 
     def _fault(self, frame: str, k: int) -> str | None:
@@ -191,7 +195,7 @@ class PlantLoop:
             {
                 "Road": self._road_code,
                 "Case": self._case_code,
-                "Mode": MODES.index(self.mode),
+                "Mode": self._mode_code,
                 "State": state,
                 "SimTime": k * self.dt,
                 "FailsafeEvents": h.failsafe_events,
@@ -203,7 +207,7 @@ class PlantLoop:
 
     def end_messages(self) -> list[can.Message]:
         """Sent once after the last tick: RIG_Status with State = done (the ECU may stop)."""
-        return [self.status_message(self.n_ticks, RIG_DONE)]
+        return [self.status_message(self.n_ticks, self.states["done"])]
 
     def offer(self, msg: can.Message, k: int) -> bool:
         """Take a received frame; True if it is a valid actuator frame answering tick k."""

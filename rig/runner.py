@@ -126,7 +126,7 @@ def handshake(loop: PlantLoop, bus: can.BusABC, timeout_s: float) -> None:
     ecu_status = loop.codec[ECU_STATUS]
     deadline = time.monotonic() + timeout_s
     while True:
-        bus.send(loop.status_message(0, 0))
+        bus.send(loop.status_message(0, loop.states["init"]))
         until = time.monotonic() + HANDSHAKE_PERIOD_S
         while (remaining := until - time.monotonic()) > 0:
             msg = bus.recv(timeout=remaining)

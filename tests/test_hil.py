@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from rig.dbc import choice, load_dbc
 from rig.scenario import Scenario
 from rig.sim import simulate
 from rig.summary import make_summary
@@ -134,7 +135,8 @@ def test_corrupted_actuator_frames_trip_the_failsafe_and_it_recovers(hil_run: An
 def test_status_frames_keep_their_dbc_cycle_time_in_simulated_time(hil_run: Any) -> None:
     run = hil_run(duration=1.0)
     cap = Capture.read(run.capture)
-    running = [f["SimTime"] for f in cap.decoded("RIG_Status") if f["State"] == 1]  # not init/done
+    run_state = choice(load_dbc().get_message_by_name("RIG_Status"), "State", "run")
+    running = [f["SimTime"] for f in cap.decoded("RIG_Status") if f["State"] == run_state]
     sim_time = np.array(running)
     assert sim_time.size == 100
     assert_cycle_time(sim_time, 0.010, mean_tol_s=1e-9, jitter_s=1e-9, frame="RIG_Status")
