@@ -166,6 +166,9 @@ class Capture:
         """Read what is still queued (the processes have ended), then close. Bounded: other
         senders may keep the bus busy (a shared vcan0)."""
         self._stop.set()
+        if self._thread.ident is None:  # never started (the run did not begin)
+            self.bus.shutdown()
+            return
         self._thread.join(2.0)
         until = time.monotonic() + CAPTURE_DRAIN_S
         try:
@@ -263,14 +266,6 @@ def launch(
         _pin(server.pid, cpu)
     (folder / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
     capture = Capture(spec, db) if opts.capture else None
-    try:
-        _refuse_busy_bus(capture.bus if capture is not None else None, spec, db)
-    except RigError:
-        if capture is not None:
-            capture.bus.shutdown()
-        if server is not None:
-            server.stop()
-        raise
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: list[IO[bytes]] = []
     interrupted = {"sig": 0}
@@ -310,6 +305,7 @@ def launch(
     progress = _Progress(scenario.duration, opts.progress)
     label = f"{scenario.road}/{scenario.case}/{scenario.controller}"
     try:
+        _refuse_busy_bus(capture.bus if capture is not None else None, spec, db)
         if capture is not None:
             capture.start()
         for name, cmd in (("ecu", ecu_cmd), ("plant", plant_cmd)):
@@ -325,8 +321,8 @@ def launch(
         while plant.poll() is None:
             progress.show(capture.sim_time if capture else 0.0, label)
             time.sleep(0.1)
-        progress.show(scenario.duration if plant.returncode == 0 else capture.sim_time
-                      if capture else 0.0, label)  # fmt: skip
+        reached = capture.sim_time if capture is not None else 0.0
+        progress.show(scenario.duration if plant.returncode == 0 else reached, label)
         progress.done()
         try:
             ecu.wait(EXIT_GRACE_S)

@@ -237,15 +237,17 @@ def test_hil_recordings_hold_every_tick_and_the_summary_numbers(hil_run: Any) ->
 
 
 def test_a_second_rig_on_a_busy_bus_is_refused_and_disturbs_nothing(
-    hil_run: Any, can_client: Any, canrig_bus: str
+    hil_run: Any, can_client: Any, canrig_bus: str, tmp_path: Path
 ) -> None:
     results: dict[str, Any] = {}
-    first = threading.Thread(target=lambda: results.update(run=hil_run(duration=3.0)))
+    # long enough (~5 s of wall time here) to still run while the second launch starts up
+    first = threading.Thread(target=lambda: results.update(run=hil_run(duration=15.0)))
     first.start()
     wait_for_signal(can_client, "RIG_Status", "SimTime", lambda t: t >= 0.2, timeout=30)
-    r = _rig("launch", "--bus", canrig_bus, "--duration", "0.5", "--quiet")
-    first.join(60)
-    assert r.returncode == 2
+    r = _rig("launch", "--bus", canrig_bus, "--duration", "0.5", "--quiet", "--out",
+             str(tmp_path / "second"))  # fmt: skip
+    first.join(120)
+    assert r.returncode == 2, r.stdout
     assert "another rig is running on bus" in r.stderr and "Traceback" not in r.stderr
     run = results["run"]
     assert run.healthy, run.problems  # the refused launch only listened
