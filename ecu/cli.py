@@ -16,7 +16,7 @@ import numpy as np
 
 from ecu.calibration import ControllerParams
 from ecu.controllers import make_controller
-from ecu.core import RECORD_FIELDS, RIG_STATUS, SENSORS, EcuCore, cycle_time_s
+from ecu.core import RECORD_FIELDS, RIG_STATUS, SENSORS, EcuCore
 from ecu.runtime import DEFAULT_IDLE_EXIT_S, DEFAULT_STALE_S, run_ecu
 from rig.bus.spec import open_bus
 from rig.codec import Codec
@@ -56,7 +56,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise RigError(f"--u-max must be positive, got {args.u_max}")
     codec = Codec(load_dbc(args.dbc))
     params = dataclasses.replace(ControllerParams(), split=args.split, u_max=args.u_max)
-    ctrl = make_controller(args.controller, args.case, params, cycle_time_s(codec, SENSORS))
+    ctrl = make_controller(args.controller, args.case, params, codec.cycle_time_s(SENSORS))
     core = EcuCore(ctrl, args.controller, codec)
     ids = [codec[SENSORS].frame_id, codec[RIG_STATUS].frame_id]
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]

@@ -15,7 +15,6 @@ import numpy as np
 from ecu.controllers import BarrierViolation, Command, Controller, Diagnostics, Measurement
 from rig.codec import Codec, E2EStatus
 from rig.dbc import choice, choices
-from rig.errors import RigError
 
 SENSORS = "RIG_Sensors"
 ACTUATOR = "ECU_Actuator"
@@ -26,16 +25,9 @@ RIG_STATUS = "RIG_Status"
 #: Fields of the ECU record: the answered tick, its time and the controller's diagnostics.
 RECORD_FIELDS: tuple[str, ...] = ("tick", "t", *Diagnostics._fields)
 
-#: Order of the 8 measured states in RIG_Sensors (x1..x8 of the paper).
-STATE_SIGNALS = ("zc", "zc_dot", "phi", "phi_dot", "zuf", "zuf_dot", "zur", "zur_dot")
-
-
-def cycle_time_s(codec: Codec, name: str) -> float:
-    """The DBC's GenMsgCycleTime of frame ``name`` in seconds; an error if it has none."""
-    cycle = codec[name].message.cycle_time
-    if not cycle:
-        raise RigError(f"DBC frame {name} has no GenMsgCycleTime: declare its cycle time in ms")
-    return float(cycle) / 1000.0
+#: The RIG_Sensors signals of the 8 measured states, in the order x1..x8 of the paper: the
+#: controller's Measurement fields carry the DBC's signal names.
+STATE_SIGNALS: tuple[str, ...] = Measurement._fields
 
 
 @dataclass
@@ -56,8 +48,8 @@ class EcuCore:
         self.controller = controller
         self.kind = kind
         self.codec = codec
-        self.dt = cycle_time_s(codec, SENSORS)
-        self.status_every = max(1, round(cycle_time_s(codec, ECU_STATUS) / self.dt))
+        self.dt = codec.cycle_time_s(SENSORS)
+        self.status_every = max(1, round(codec.cycle_time_s(ECU_STATUS) / self.dt))
         self._sensors = codec[SENSORS]
         self._actuator = codec[ACTUATOR]
         self._status = codec[ECU_STATUS]

@@ -458,6 +458,13 @@ class Codec:
     def __len__(self) -> int:
         return len(self.frames)
 
+    def cycle_time_s(self, name: str) -> float:
+        """The DBC's GenMsgCycleTime of frame ``name`` in seconds; an error if it has none."""
+        cycle = self[name].message.cycle_time
+        if not cycle:
+            raise RigError(f"DBC frame {name} has no GenMsgCycleTime: declare its cycle time in ms")
+        return float(cycle) / 1000.0
+
     def by_id(self, frame_id: int, extended: bool = False) -> FrameCodec:
         """The codec of a frame ID; RigError if the DBC does not define it."""
         fc = self._by_id.get((frame_id, extended))

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import can
 
 from ecu.controllers import make_controller
-from ecu.core import ACTUATOR, RIG_STATUS, SENSORS, STATE_SIGNALS, EcuCore, cycle_time_s
+from ecu.core import ACTUATOR, RIG_STATUS, SENSORS, STATE_SIGNALS, EcuCore
 from rig.actuators import ActuatorModel
 from rig.codec import Codec
 from rig.dbc import choice, choices, load_dbc
@@ -88,7 +88,7 @@ class HealthCounters:
     first_failsafe_tick: int = -1
     actuator_errors: int = 0  # actuator frames rejected by E2E / length checks
     late_answers: int = 0  # valid actuator frames answering an older tick
-    late_ticks: int = 0  # real time: ticks started late (set by the runner)
+    late_ticks: int = 0  # real time: ticks started late (counted by the runner)
     injected: int = 0  # frames dropped or corrupted by injected faults
     sensors_dropped: int = 0  # of which sensor frames never sent
 
@@ -109,7 +109,7 @@ class PlantLoop:
             raise RigError(f"mode {mode!r} is not valid: use lockstep or realtime")
         if timeout_ticks < 1:
             raise RigError(f"timeout_ticks must be >= 1, got {timeout_ticks}")
-        dbc_dt = cycle_time_s(codec, SENSORS)
+        dbc_dt = codec.cycle_time_s(SENSORS)
         if abs(dbc_dt - scenario.dt) > 1e-12:
             raise RigError(
                 f"scenario dt {scenario.dt} s differs from the DBC's RIG_Sensors cycle time "
@@ -141,7 +141,7 @@ class PlantLoop:
         self._sensors = codec[SENSORS]
         self._actuator_rx = codec[ACTUATOR]
         self._status = codec[RIG_STATUS]
-        self.status_every = max(1, round(cycle_time_s(codec, RIG_STATUS) / self.dt))
+        self.status_every = max(1, round(codec.cycle_time_s(RIG_STATUS) / self.dt))
         self.health = HealthCounters()
         self.command = (0.0, 0.0)  # latest valid actuator command (N), held between frames
         self.failsafe = False
@@ -278,7 +278,7 @@ def make_ecu_core(scenario: Scenario, codec: Codec) -> EcuCore:
         scenario.controller,
         scenario.case,
         controller_params(scenario),
-        cycle_time_s(codec, SENSORS),
+        codec.cycle_time_s(SENSORS),
     )
     return EcuCore(ctrl, scenario.controller, codec)
 

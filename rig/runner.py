@@ -45,9 +45,7 @@ class TimingReport:
     ticks_planned: int
     ticks_run: int = 0
     wall_s: float = 0.0
-    late_ticks: int = 0
     overruns: int = 0
-    stale_ticks: int = 0
     interrupted: bool = False
     lateness_us: array[float] = field(default_factory=lambda: array("d"))
     #: real time: epoch seconds at each tick's start (the rerun wall_time timeline)
@@ -65,8 +63,8 @@ class TimingReport:
             "realtime_factor": (
                 round(self.ticks_run * loop.dt / self.wall_s, 4) if self.wall_s > 0 else None
             ),
-            "late_ticks": self.late_ticks,
-            "late_fraction": self.late_ticks / self.ticks_run if self.ticks_run else 0.0,
+            "late_ticks": h.late_ticks,
+            "late_fraction": h.late_ticks / self.ticks_run if self.ticks_run else 0.0,
             "late_threshold_us": LATE_THRESHOLD_S * 1e6,
             "overruns": self.overruns,
             "stale_ticks": h.stale_ticks,
@@ -178,8 +176,7 @@ def run_plant(
                 lateness.append(late * 1e6)
                 wall_time.append(epoch0 + now)
                 if late > LATE_THRESHOLD_S:
-                    rep.late_ticks += 1
-                    loop.health.late_ticks = rep.late_ticks
+                    loop.health.late_ticks += 1
                     if late >= dt:
                         rep.overruns += 1
                 # a late (catching-up) tick still gives the ECU its budget to answer
@@ -219,5 +216,4 @@ def run_plant(
         raise RigError(f"bus failed at tick {k}: {exc}") from exc
     rep.ticks_run = len(loop.rows)
     rep.wall_s = perf() - start
-    rep.stale_ticks = loop.health.stale_ticks
     return rep

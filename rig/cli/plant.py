@@ -88,8 +88,13 @@ def run(args: argparse.Namespace) -> int:
     live = args.mode == "lockstep" or args.connect is not None
     logged_events = 0
 
-    def on_tick(k: int) -> None:
+    def log_new_events() -> None:
         nonlocal logged_events
+        for tick, text, level in loop.events[logged_events:]:
+            rec.event(tick, text, level=level)
+        logged_events = len(loop.events)
+
+    def on_tick(k: int) -> None:
         if (k + 1) % 100 or not live:
             return
         feeder.feed(loop.rows, wall_time=wall)
@@ -98,9 +103,7 @@ def run(args: argparse.Namespace) -> int:
             "stale_ticks": h.stale_ticks, "failsafe_ticks": h.failsafe_ticks,
             "actuator_errors": h.actuator_errors, "late_answers": h.late_answers,
         })  # fmt: skip
-        for tick, text, level in loop.events[logged_events:]:
-            rec.event(tick, text, level=level)
-        logged_events = len(loop.events)
+        log_new_events()
 
     bus = open_bus(args.bus, fd=True)
     print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "
@@ -112,15 +115,14 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
         feeder.feed(loop.rows, wall_time=wall, final=True)
-        for tick, text, level in loop.events[logged_events:]:
-            rec.event(tick, text, level=level)
+        log_new_events()
         rec.close()
+    t = report.to_dict(loop)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         np.savez(args.out / "plant_record.npz", **loop.record())  # type: ignore[arg-type]
-        doc = {"scenario": scenario.to_dict(), "timing": report.to_dict(loop)}
+        doc = {"scenario": scenario.to_dict(), "timing": t}
         (args.out / "plant.json").write_text(json.dumps(doc, indent=2) + "\n")
-    t = report.to_dict(loop)
     print(f"plant: {t['ticks_run']}/{t['ticks_planned']} ticks in {t['wall_s']:.2f} s, "
           f"stale {t['stale_ticks']}, fail-safe events {t['failsafe_events']}, "
           f"late {t['late_ticks']}", flush=True)  # fmt: skip
