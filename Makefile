@@ -23,7 +23,11 @@ $(SYSSTAMP): tools/setup-system.sh | $(STAMP)
 demo: setup
 	$(BIN)/rig launch --road bump --case II --controller qlf --duration 5 --mode lockstep --out runs/demo --force
 
-test: setup test-host test-socketcan
+# Lint first (seconds); then the host suite and the guest's SocketCAN suite side by side: the
+# guest runs on one UML CPU, the host suite mostly on one process, and this machine has two.
+# Each part's output is printed whole when it ends (--output-sync), and either failing fails.
+test: setup lint
+	$(MAKE) --no-print-directory -j2 --output-sync=target test-host test-socketcan
 
 test-host: setup
 	$(BIN)/python -m pytest -q
