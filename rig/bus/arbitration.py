@@ -153,6 +153,12 @@ class Bus:
         self._nodes[name] = _Node(name, txqueuelen)
         return name
 
+    def remove_node(self, name: str) -> None:
+        """Take a node off the bus (a client that left); only once its queue is empty."""
+        if self._nodes[name].queue:
+            raise ValueError(f"node {name!r} still has frames queued")
+        del self._nodes[name]
+
     def backlog(self, node: str) -> int:
         """Frames of ``node`` not yet confirmed (mailbox included)."""
         return len(self._nodes[node].queue)

@@ -7,10 +7,12 @@ A thin client of ``rig bus``: one socket, one packet per frame, timestamps from 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import select
 import socket
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -39,7 +41,16 @@ class RigBus(BusABC):
 
     A Unix socket must sit in a directory only its user can write, and the server must run
     as the same user (``SO_PEERCRED``): another user's server is refused, not talked to.
+
+    On a timed server (``rig bus --wire timed``, rig.bus.pacer) a frame its transmit queue had
+    no room for is refused after the fact: the next ``send`` raises ``can.CanOperationError``
+    with ``error_code`` ENOBUFS (SocketCAN raises it on the refused write), and ``refused``
+    counts every refusal. ``wire_info`` is what the server said of its wire.
     """
+
+    #: Packets read ahead while looking for refusals before a send, kept for ``recv``; beyond
+    #: this the oldest are lost, like a full socket receive buffer (a client that never reads).
+    READ_AHEAD_LIMIT = 1000
 
     def __init__(
         self,
@@ -71,6 +82,10 @@ class RigBus(BusABC):
         self._stream = self.address.path is None
         self._buf = bytearray(p.MAX_PACKET + 1)
         self._inbuf = bytearray()
+        self._ahead: deque[bytes] = deque(maxlen=self.READ_AHEAD_LIMIT)
+        self.refused = 0  # frames the server's timed wire refused (ENOBUFS)
+        self._unreported = 0  # of those, not yet raised by a send
+        self.wire_info: tuple[int, int, int, int] | None = None
         self._sock = self._connect(connect_timeout)
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
@@ -138,8 +153,14 @@ class RigBus(BusABC):
                 f"rigbus server at {addr} speaks protocol {version}, this client"
                 f" {p.PROTOCOL_VERSION}; restart the server from this installation (`rig bus`)"
             )
+        self.wire_info = p.decode_wire_info(welcome)
         sock.setblocking(False)
         return sock
+
+    @property
+    def timed(self) -> bool:
+        """Whether the server models the wire (frames paced, ENOBUFS possible)."""
+        return self.wire_info is not None and self.wire_info[0] == 1
 
     @staticmethod
     def _connect_retrying(sock: socket.socket, target: Any, timeout: float) -> None:
@@ -193,10 +214,26 @@ class RigBus(BusABC):
     # --- receive -------------------------------------------------------------------------
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        packet = self._read_packet(timeout)
-        if packet is None or packet[0] != p.T_FRAME:
+        packet = self._ahead.popleft() if self._ahead else self._read_packet(timeout)
+        if packet is None:
+            return None, False
+        if packet[0] != p.T_FRAME:
+            if packet[0] == p.T_REFUSED:
+                self._refusal()
             return None, False
         return p.decode_message(packet, self.channel), False
+
+    def _refusal(self) -> None:
+        self.refused += 1
+        self._unreported += 1
+
+    def _read_ahead(self) -> None:
+        """Read what the server sent so far, so a refusal is seen before the next send."""
+        while (packet := self._read_packet(0)) is not None:
+            if packet[0] == p.T_REFUSED:
+                self._refusal()
+            elif packet[0] == p.T_FRAME:
+                self._ahead.append(bytes(packet))
 
     def _read_packet(self, timeout: float | None) -> bytes | memoryview | None:
         if self._stream:
@@ -262,6 +299,16 @@ class RigBus(BusABC):
         """Hand one frame to the server; blocks up to ``timeout`` only if its buffer is full."""
         if msg.is_fd and not self.fd:
             raise can.CanOperationError("CAN FD frame on a rigbus opened without fd=True")
+        if self.timed:
+            self._read_ahead()
+        if self._unreported:
+            n, self._unreported = self._unreported, 0
+            raise can.CanOperationError(
+                f"rigbus transmit queue full: {n} earlier frame(s) refused by the timed wire"
+                f" at {self.address} (ENOBUFS, txqueuelen"
+                f" {self.wire_info[3] if self.wire_info else '?'}); this frame was not sent",
+                error_code=errno.ENOBUFS,
+            )
         try:
             packet = p.encode_message(msg)
         except ValueError as exc:

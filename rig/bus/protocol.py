@@ -41,6 +41,9 @@ MAX_PACKET = HEADER_SIZE + MAX_PAYLOAD
 T_HELLO = 1  # client -> server: HELLO_BODY; server -> client: WELCOME_BODY
 T_FRAME = 2
 T_FILTERS = 3  # client -> server: n * FILTER_ITEM (n == 0: deliver everything)
+#: server -> client: the timed wire refused this frame of yours, its queue was full (ENOBUFS);
+#: the packet is the refused frame with this type (rig.bus.pacer). Older clients ignore it.
+T_REFUSED = 4
 
 # frame flags
 F_EXTENDED = 0x01
@@ -58,6 +61,8 @@ OPT_FD = 0x02
 
 HELLO_BODY = struct.Struct("<4sHH")  # magic, version, options; then the token (TCP only)
 WELCOME_BODY = struct.Struct("<4sHHI")  # magic, version, status, client id
+#: After the welcome body (older clients ignore it): the server's wire, rig.bus.pacer.
+WIRE_INFO = struct.Struct("<BIIH")  # kind (0 ideal, 1 timed), nominal / data bit/s, txqueuelen
 WELCOME_OK = 0
 WELCOME_VERSION_MISMATCH = 1
 WELCOME_BAD_TOKEN = 2
@@ -161,8 +166,18 @@ def encode_hello(
     return encode_packet(T_HELLO, HELLO_BODY.pack(MAGIC, version, options) + token)
 
 
-def encode_welcome(status: int, client_id: int) -> bytes:
-    return encode_packet(T_HELLO, WELCOME_BODY.pack(MAGIC, PROTOCOL_VERSION, status, client_id))
+def encode_welcome(status: int, client_id: int, wire: bytes = b"") -> bytes:
+    body = WELCOME_BODY.pack(MAGIC, PROTOCOL_VERSION, status, client_id)
+    return encode_packet(T_HELLO, body + wire)
+
+
+def decode_wire_info(welcome: bytes | memoryview) -> tuple[int, int, int, int] | None:
+    """The wire info after a welcome body, or None (a server from before it was sent)."""
+    at = HEADER_SIZE + WELCOME_BODY.size
+    if len(welcome) < at + WIRE_INFO.size:
+        return None
+    kind, nominal, data, txqueuelen = WIRE_INFO.unpack_from(welcome, at)
+    return int(kind), int(nominal), int(data), int(txqueuelen)
 
 
 def to_server_filters(filters: can.typechecking.CanFilters | None) -> list[ServerFilter] | None:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.bus import protocol as p
+from rig.bus.pacer import WirePacer, ideal_info
 from rig.errors import RigError
 
 LOG = logging.getLogger(__name__)
@@ -159,6 +160,7 @@ class BusServer:
         token: bytes | None = None,
         max_clients: int = DEFAULT_MAX_CLIENTS,
         hello_timeout: float = HELLO_TIMEOUT_S,
+        pacer: WirePacer | None = None,
     ) -> None:
         self.path = Path(path)
         self.tcp_port = tcp_port
@@ -178,7 +180,12 @@ class BusServer:
         self._backoff = _BACKOFF_S[0]
         self.stats = ServerStats()
         self.tcp_address: tuple[str, int] | None = None
-        self._sel = selectors.DefaultSelector()
+        #: the timed wire (rig.bus.pacer): frames go out at their end of EOF; None: at once
+        self.pacer = pacer
+        if pacer is not None:
+            pacer.attach(self._fanout, self._deliver)
+        # select() sleeps to the µs; epoll's timeout is whole ms, too coarse for EOF timers
+        self._sel = selectors.SelectSelector() if pacer else selectors.DefaultSelector()
         self._clients: list[_Client] = []  # ready clients, in connection order
         self._all: set[_Client] = set()
         self._dead: list[_Client] = []
@@ -343,9 +350,14 @@ class BusServer:
             yield max(0.0, self._pending[0].hello_deadline - now)
         if self._accept_paused_until is not None:
             yield max(0.0, self._accept_paused_until - now)
+        if self.pacer is not None and (due := self.pacer.due_s()) is not None:
+            yield due
 
     def _expire(self, now: float) -> None:
-        """Close connections whose hello is overdue; resume accepting after a pause."""
+        """Close connections whose hello is overdue; resume accepting after a pause; deliver
+        the frames whose end of EOF has come (timed wire)."""
+        if self.pacer is not None:
+            self.pacer.run()
         expired = 0
         while self._pending:
             client = self._pending[0]
@@ -500,7 +512,10 @@ class BusServer:
             if reason is not None:
                 raise _BadPacket(reason)
             client.frames_in += 1
-            self._fanout(client, packet, flags, arbitration_id)
+            if self.pacer is not None and not flags & p.F_ERROR:
+                self.pacer.submit(client, bytes(packet), flags, dlc, arbitration_id)
+            else:
+                self._fanout(client, packet, flags, arbitration_id)
         elif ptype == p.T_FILTERS:
             try:
                 client.filters = p.decode_filters(payload)
@@ -541,7 +556,8 @@ class BusServer:
         client.receive_own = bool(options & p.OPT_RECEIVE_OWN)
         client.fd = bool(options & p.OPT_FD)
         client.ready = True
-        self._send_now(client, p.encode_welcome(p.WELCOME_OK, cid))
+        wire = self.pacer.info() if self.pacer is not None else ideal_info()
+        self._send_now(client, p.encode_welcome(p.WELCOME_OK, cid, wire))
         self._clients.append(client)
         self.stats.clients_total += 1
         self.stats.clients_max = max(self.stats.clients_max, len(self._clients))
@@ -554,8 +570,15 @@ class BusServer:
             len(self._clients),
         )
 
-    def _fanout(self, sender: _Client, packet: memoryview, flags: int, arbitration_id: int) -> None:
-        ts = time.time()
+    def _fanout(
+        self,
+        sender: _Client,
+        packet: memoryview | bytes,
+        flags: int,
+        arbitration_id: int,
+        ts: float | None = None,  # the timed wire's EOF time; None: now
+    ) -> None:
+        ts = time.time() if ts is None else ts
         if ts < self._last_ts:  # the wall clock stepped back: keep receive stamps monotonic
             ts = self._last_ts
         self._last_ts = ts
@@ -642,6 +665,8 @@ class BusServer:
         if client not in self._all:
             return
         self._all.discard(client)
+        if self.pacer is not None:
+            self.pacer.forget(client)
         with contextlib.suppress(KeyError, ValueError):
             self._sel.unregister(client.sock)
         client.sock.close()

@@ -112,12 +112,23 @@ class ServerHandle:
                 self.process.wait()
 
 
+#: The wire of a server started here unless asked otherwise: ideal. Lockstep models the wire in
+#: the plant (pacing it twice would only slow the run), tools need no time; ``rig launch`` in real
+#: time asks for ``--wire timed`` (docs/bus.md, "The timed wire in real time").
+IDEAL_SERVER = ("--wire", "ideal")
+
+
 def ensure_server(
-    channel: str | None = None, *, idle_exit: float | None = None, timeout: float = 10.0
+    channel: str | None = None,
+    *,
+    idle_exit: float | None = None,
+    timeout: float = 10.0,
+    wire_args: tuple[str, ...] = IDEAL_SERVER,
 ) -> ServerHandle | None:
     """Make sure a rigbus server answers at ``channel``: None if one already does, else the
     handle of a detached ``rig bus`` started now (returns once it accepts connections).
-    ``idle_exit``: the new server exits after that many seconds without clients."""
+    ``idle_exit``: the new server exits after that many seconds without clients; ``wire_args``:
+    its wire options (``rig bus --wire ...``)."""
     addr = p.resolve_channel(channel)
     if addr.path is None:
         raise RigError(
@@ -128,7 +139,8 @@ def ensure_server(
     if server_running(path):
         return None
     log_path = Path(str(path) + ".log")
-    cmd = [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(path), "--quiet"]
+    cmd = [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(path), "--quiet",
+           *wire_args]  # fmt: skip
     if idle_exit is not None:
         cmd += ["--exit-when-idle", str(idle_exit)]
     log_fd = p.open_private(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, "bus log")

@@ -10,6 +10,8 @@ from types import FrameType
 from typing import Any
 
 from rig.bus import protocol
+from rig.bus.arbitration import DEFAULT_TXQUEUELEN
+from rig.bus.pacer import WirePacer, sharpen_timers
 from rig.bus.server import DEFAULT_MAX_CLIENTS, DEFAULT_QUEUE_LIMIT, BusServer
 from rig.cli._args import check_number
 from rig.errors import RigError
@@ -21,7 +23,10 @@ def add_subparser(subparsers: argparse._SubParsersAction[Any]) -> None:
         help="run the user-space CAN bus server (rigbus) until Ctrl-C",
         description=(
             "Run the user-space CAN bus: every frame goes to every other client in order, with"
-            " server timestamps, like vcan. Clients: can.Bus(interface='rigbus', channel=NAME)."
+            " server timestamps, like vcan. With --wire timed (the default) the bus has time:"
+            " each client is a node with a transmit queue, frames arbitrate and reach the"
+            " readers at their end of frame on the wall clock (docs/bus.md). Clients:"
+            " can.Bus(interface='rigbus', channel=NAME)."
         ),
     )
     parser.add_argument(
@@ -60,6 +65,33 @@ def add_subparser(subparsers: argparse._SubParsersAction[Any]) -> None:
         help=f"connections at once (default {DEFAULT_MAX_CLIENTS}, fewer under a low ulimit -n)",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-client messages")
+    g = parser.add_argument_group("wire (docs/bus.md, 'The timed wire in real time')")
+    g.add_argument("--wire", choices=("timed", "ideal"), default="timed",
+                   help="timed: frames take their wire time and arbitrate; ideal: every frame"
+                        " reaches the readers at once, like vcan (default timed)")  # fmt: skip
+    g.add_argument("--dbc", default=None, help="DBC whose Baudrate / BaudrateCANFD set the rates")
+    g.add_argument(
+        "--bitrate",
+        type=int,
+        default=None,
+        metavar="BIT/S",
+        help="nominal bit rate (default: the DBC's Baudrate, else 500000)",
+    )
+    g.add_argument(
+        "--data-bitrate",
+        type=int,
+        default=None,
+        metavar="BIT/S",
+        help="CAN FD data bit rate (default: the DBC's BaudrateCANFD, else 2000000)",
+    )
+    g.add_argument(
+        "--txqueuelen",
+        type=int,
+        default=DEFAULT_TXQUEUELEN,
+        metavar="N",
+        help=f"frames per client's transmit queue behind its mailbox (default"
+        f" {DEFAULT_TXQUEUELEN}, as Linux); a full one refuses with ENOBUFS",
+    )
     parser.set_defaults(func=run)
 
 
@@ -91,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         handler.setFormatter(logging.Formatter("rig bus: %(message)s"))
         log.addHandler(handler)
     log.setLevel(logging.INFO)
+    pacer = make_pacer(args)
     server = BusServer(
         addr.path,
         tcp_port=args.tcp,
@@ -99,8 +132,11 @@ def run(args: argparse.Namespace) -> int:
         verbose=not args.quiet,
         token=token,
         max_clients=args.max_clients,
+        pacer=pacer,
     )
     server.start()
+    if pacer is not None:
+        sharpen_timers()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         server.stop()
@@ -110,9 +146,36 @@ def run(args: argparse.Namespace) -> int:
         where = str(addr.path)
         if server.tcp_address is not None:
             where += f" and tcp:{server.tcp_address[0]}:{server.tcp_address[1]}"
-        print(f"rig bus: listening on {where}", flush=True)
+        wire = "ideal wire" if pacer is None else (
+            f"timed wire {pacer.rates.nominal} / {pacer.rates.data} bit/s,"
+            f" txqueuelen {pacer.txqueuelen}"
+        )  # fmt: skip
+        print(f"rig bus: listening on {where} ({wire})", flush=True)
         server.serve_forever()
+        if pacer is not None:
+            log.info("%s", pacer.stats)
     finally:
         for sig, handler_ in previous.items():
             signal.signal(sig, handler_)
     return 0
+
+
+def make_pacer(args: argparse.Namespace) -> WirePacer | None:
+    """The timed wire the options ask for (None: ideal); rates from the options, else the DBC."""
+    if args.wire == "ideal":
+        return None
+    from rig.bus.wire import Bitrates
+    from rig.comm.dbc import bus_attribute, load_dbc
+
+    if args.txqueuelen < 0:
+        raise RigError(f"--txqueuelen {args.txqueuelen}: give 0 or more frames")
+    nominal, data = args.bitrate, args.data_bitrate
+    if nominal is None or data is None:
+        db = load_dbc(args.dbc)
+        nominal = nominal or int(bus_attribute(db, "Baudrate") or 500_000)
+        data = data or int(bus_attribute(db, "BaudrateCANFD") or 2_000_000)
+    try:
+        rates = Bitrates(nominal, data)
+    except ValueError as exc:
+        raise RigError(f"--bitrate / --data-bitrate: {exc}") from None
+    return WirePacer(rates, args.txqueuelen)

@@ -66,11 +66,17 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         return 0
     stop = StopFlag()
-    bus = open_bus(args.bus, fd=True)
+    # one connection per source: on a timed rigbus each is a node with its own queue, as in
+    # lockstep; they read nothing (a filter for one unused ID keeps their receive queues empty)
+    nothing = [{"can_id": 0x7FF, "can_mask": 0x1FFFFFFF, "extended": True}]
+    buses: dict[str, Any] = {}
     try:
-        rep = send_traffic(bus, sources, duration_s=args.duration, should_stop=stop)
+        for s in sources:
+            buses[s.node] = open_bus(args.bus, fd=True, can_filters=nothing)
+        rep = send_traffic(buses, sources, duration_s=args.duration, should_stop=stop)
     finally:
-        bus.shutdown()
+        for b in buses.values():
+            b.shutdown()
     print(f"traffic: sent {rep.sent} frames, refused {rep.refused}, worst lateness "
           f"{rep.behind_s * 1e3:.1f} ms", flush=True)  # fmt: skip
     return 0  # a stop by signal is how a traffic run normally ends

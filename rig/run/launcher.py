@@ -25,6 +25,7 @@ from typing import IO, Any
 import can
 
 from rig.bus.spec import (
+    IDEAL_SERVER,
     BusSpec,
     ServerHandle,
     ensure_server,
@@ -45,8 +46,8 @@ from rig.run.folder import RunFolder, check_destination, commit, discard, stage
 from rig.run.health import EXIT_CODES
 from rig.run.injector import Injector
 from rig.run.pinning import AUTO_CPU as AUTO_CPU  # the CLI's --pin auto
+from rig.run.pinning import allowed_cpus, pin_cpu, release_cpu
 from rig.run.pinning import pin as _pin
-from rig.run.pinning import pin_cpu, release_cpu
 from rig.run.progress import Progress
 from rig.run.sched import Scheduling, set_fifo
 from rig.run.spec import DEFAULT_TIMEOUT_TICKS, PlantSpec, WireSpec
@@ -55,8 +56,6 @@ from rig.run.validate import check_output_dir, check_run
 
 #: Wall-clock grace for the ECU to exit after the plant says done, and for SIGTERM.
 EXIT_GRACE_S = 5.0
-#: Real time: the traffic process runs this much longer than the scenario (s), then stops.
-TRAFFIC_MARGIN_S = 5.0
 
 
 @dataclass
@@ -103,16 +102,50 @@ class RunResult:
         return EXIT_CODES[self.verdict]
 
 
-def resolve_bus(spec: str) -> tuple[BusSpec, ServerHandle | None]:
-    """The concrete bus of ``spec``; starts a user-space server when one is needed."""
+def resolve_bus(
+    spec: str, wire_args: tuple[str, ...] = IDEAL_SERVER
+) -> tuple[BusSpec, ServerHandle | None]:
+    """The concrete bus of ``spec``; starts a user-space server (with ``wire_args``) when one
+    is needed."""
     parsed = parse_spec(spec)
     if parsed.interface == "auto":
         parsed = BusSpec("socketcan", "vcan0") if vcan_available("vcan0") else BusSpec("rigbus")
         parsed = parse_spec(str(parsed))
     handle = None
     if parsed.interface == "rigbus":
-        handle = ensure_server(parsed.channel, idle_exit=10.0)
+        handle = ensure_server(parsed.channel, idle_exit=10.0, wire_args=wire_args)
     return parsed, handle
+
+
+def server_wire_args(wire: WireSpec, mode: str, db: Path) -> tuple[str, ...]:
+    """The ``rig bus`` wire options of a run: timed on the wall clock in real time (the
+    plant's model does it on simulated time in lockstep, so that server stays ideal)."""
+    if mode != "realtime" or wire.kind != "timed":
+        return IDEAL_SERVER
+    rates = [f"--bitrate={wire.nominal_bitrate}"] if wire.nominal_bitrate else []
+    rates += [f"--data-bitrate={wire.data_bitrate}"] if wire.data_bitrate else []
+    return ("--wire", "timed", "--dbc", str(db), f"--txqueuelen={wire.txqueuelen}", *rates)
+
+
+def check_server_wire(bus: can.BusABC, wire: WireSpec, mode: str, spec: BusSpec) -> None:
+    """In real time the server is the wire: one already running must be of the kind asked."""
+    if mode != "realtime":
+        return
+    if spec.interface != "rigbus":
+        if wire.kind == "timed":
+            raise RigError(
+                f"--wire timed in real time is the rigbus server's wire; {spec} has none: use"
+                " --bus rigbus, or --wire ideal"
+            )
+        return
+    info = getattr(bus, "wire_info", None)
+    kind = "timed" if info is not None and info[0] == 1 else "ideal"
+    if kind != wire.kind:
+        raise RigError(
+            f"the rig bus server at {spec} runs an {kind} wire, this run asks for a {wire.kind}"
+            f" one: stop that server (it was started by hand or by another command), or run with"
+            f" --wire {kind}"
+        )
 
 
 def launch(
@@ -138,7 +171,7 @@ def launch(
     check_output_dir(folder)
     check_destination(folder, force=opts.force)  # a used --out is refused before anything runs
     cpu = pin_cpu(opts.pin)
-    spec, server = resolve_bus(opts.bus)
+    spec, server = resolve_bus(opts.bus, server_wire_args(spec_doc.wire, opts.mode, db))
     if server is not None:
         _pin(server.pid, cpu)
     run = stage(folder, force=opts.force)
@@ -189,14 +222,20 @@ def launch(
     try:
         if opts.capture:
             capture = BusCapture(spec, db, run.capture)
-        _refuse_busy_bus(capture.bus if capture is not None else None, spec, db)
+
+        def check(bus: can.BusABC) -> None:
+            check_server_wire(bus, spec_doc.wire, opts.mode, spec)
+
+        _refuse_busy_bus(capture.bus if capture is not None else None, spec, db, check=check)
         if capture is not None:
             capture.start()
         starts = [("ecu", ecu_cmd), ("plant", plant_cmd)]
         if opts.mode == "realtime" and opts.wire.traffic:
             traffic_cmd = [
                 sys.executable, "-m", "rig.cli.main", "traffic", *common,
-                "--duration", repr(scenario.duration + TRAFFIC_MARGIN_S),
+                # no --duration: it runs until the plant is done and is stopped then (the
+                # processes' start-up can take seconds on a loaded host; a fixed length could
+                # end before the plant's first tick)
                 *(f"--bitrate={r}" for r in [spec_doc.wire.nominal_bitrate] if r),
                 *opts.wire.traffic,
             ]  # fmt: skip
@@ -208,7 +247,8 @@ def launch(
                 cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
                 preexec_fn=die_with_parent,
             )  # fmt: skip
-            _pin(procs[name].pid, cpu)
+            # background traffic is another node, not part of the rig: off the rig's CPU
+            _pin(procs[name].pid, _other_cpu(cpu) if name == "traffic" else cpu)
             if opts.rt_priority is not None:
                 set_fifo(sched, name, procs[name].pid, opts.rt_priority)
         if sched.refused:
@@ -282,7 +322,11 @@ BUSY_LISTEN_S = 0.1
 
 
 def _refuse_busy_bus(
-    bus: can.BusABC | None, spec: BusSpec, db: Path, sensors_name: str = SENSORS
+    bus: can.BusABC | None,
+    spec: BusSpec,
+    db: Path,
+    sensors_name: str = SENSORS,
+    check: Callable[[can.BusABC], None] | None = None,
 ) -> None:
     """Two plants on one bus send the same IDs; the ECUs would see each other's frames (E2E
     errors everywhere). Like a CAN node checking its bus before joining, look first."""
@@ -292,6 +336,8 @@ def _refuse_busy_bus(
     assert bus is not None
     sensors = load_dbc(db).get_message_by_name(sensors_name).frame_id
     try:
+        if check is not None:
+            check(bus)
         until = time.monotonic() + BUSY_LISTEN_S
         while (left := until - time.monotonic()) > 0:
             msg = bus.recv(timeout=left)
@@ -303,6 +349,12 @@ def _refuse_busy_bus(
     finally:
         if own:
             bus.shutdown()
+
+
+def _other_cpu(cpu: int | None) -> int | None:
+    """A CPU other than the rig's (None: none pinned, or no other CPU)."""
+    others = [c for c in allowed_cpus() if c != cpu] if cpu is not None else []
+    return others[0] if others else None
 
 
 def _viewer_url(opts: LaunchOptions) -> str | None:

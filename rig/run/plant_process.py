@@ -12,6 +12,7 @@ from typing import Any
 
 import can
 
+from rig.bus.pacer import describe
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
 from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS
@@ -95,9 +96,10 @@ def run_plant_process(
     codec = Codec(load_dbc(dbc))
     wire = spec.wire.resolved(interface=bus_interface(bus_spec), mode=spec.mode)
     check_wire(wire, spec.faults, spec.mode)
+    # in real time the bus server is the wire (rig.bus.pacer): the plant models none itself
     loop = PlantLoop(
         scenario, codec, mode=spec.mode, timeout_ticks=spec.timeout_ticks, faults=spec.faults,
-        wire=wire,
+        wire=wire if spec.mode == "lockstep" else None,
     )  # fmt: skip
     stop = StopFlag()
     memory = lock_memory_if_asked()
@@ -143,6 +145,9 @@ def run_plant_process(
         bus.shutdown()
         log.close()
     t = report.to_dict(loop)
+    if spec.mode == "realtime":  # the bus's own wire, as its server announced it
+        t["wire"] = describe(getattr(bus, "wire_info", None)) if wire.kind == "timed" else {
+            "kind": "ideal", "where": "bus"}  # fmt: skip
     if out is not None:
         if loop.link is not None:
             write_wire_log(loop.link, out.wire_log)

@@ -24,8 +24,9 @@ REALTIME_ANSWER_BUDGET = 0.8
 #: Default ECU execution time on the timed wire: sensor frame received -> actuator frame queued
 #: (s); a modest 1 kHz control task on an automotive MCU (docs/bus.md, "The timed link").
 DEFAULT_ECU_EXEC_S = 100e-6
-#: Wire models: ``timed`` (simulated time, arbitration, errors; lockstep only), ``ideal`` (a
-#: frame arrives the moment it is sent), ``auto`` (timed on rigbus in lockstep, else ideal).
+#: Wire models: ``timed`` (in lockstep the plant's model on simulated time, with arbitration
+#: and errors; in real time the rigbus server's on the wall clock, rig.bus.pacer), ``ideal`` (a
+#: frame arrives the moment it is sent), ``auto`` (timed on rigbus, ideal on vcan0).
 WIRES: tuple[str, ...] = ("auto", "timed", "ideal")
 SCHEMA = "canrig.plant-spec/1"
 
@@ -58,12 +59,16 @@ class WireSpec:
                 )
 
     def resolved(self, *, interface: str, mode: str) -> WireSpec:
-        """``auto`` made concrete: timed on the user-space bus in lockstep, else ideal (vcan0
-        stays an ideal bus, and real time has the real wire)."""
+        """``auto`` made concrete: timed on the user-space bus, else ideal (vcan0 stays an
+        ideal bus). In lockstep the plant models it (rig.run.timed_link); in real time the
+        rigbus server does, on the wall clock (rig.bus.pacer); ``mode`` decides nothing."""
         if self.kind != "auto":
             return self
-        timed = interface == "rigbus" and mode == "lockstep"
-        return replace(self, kind="timed" if timed else "ideal")
+        return replace(self, kind="timed" if interface == "rigbus" else "ideal")
+
+    @property
+    def rates(self) -> tuple[int | None, int | None]:
+        return self.nominal_bitrate, self.data_bitrate
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -141,8 +146,9 @@ class PlantSpec:
 
 
 def check_wire(wire: WireSpec, faults: tuple[Fault, ...], mode: str) -> None:
-    """Wire faults and background traffic need the timed wire, which runs in lockstep only
-    (real-time traffic is the ``rig traffic`` process's; real-time wire errors are not done)."""
+    """Wire faults need the timed wire in lockstep (the real-time server injects no wire
+    errors, docs/bus.md "Limits"); background traffic needs a timed wire in lockstep (in real
+    time it is the ``rig traffic`` process's, on whatever bus runs)."""
     on_wire = [f for f in faults if f.on_wire]
     if on_wire and (wire.kind == "ideal" or mode != "lockstep"):
         raise RigError(

@@ -1,0 +1,194 @@
+"""The rigbus server with the timed wire (``rig.bus.pacer``): time, arbitration and ENOBUFS on
+the wall clock, and the vcan-like behaviour of ``tests/test_rigbus.py`` kept with timing on.
+
+The vcan-like tests are imported from ``test_rigbus`` and run here against this module's
+``server`` fixture, a timed server (txqueuelen 1000: those tests send bursts of hundreds of
+frames, which a 10-frame queue would refuse, as a real SocketCAN device would). The timing
+checks compare receive stamps (model times, exact to the ns modulo float rounding) with frame
+lengths worked out by hand, never wall-clock durations.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+from test_rigbus import (  # noqa: F401  (collected here, run on the timed server)
+    test_can_logger_records_frames_of_another_client,
+    test_client_vanishing_mid_stream_does_not_disturb_the_others,
+    test_fileno_works_with_selectors_and_notifier,
+    test_filters_in_server_and_software,
+    test_junk_client_is_disconnected_while_two_others_keep_exchanging,
+    test_slow_client_loses_frames_but_never_blocks_the_bus,
+    test_three_processes_order_fanout_own_messages_and_timestamps,
+    test_two_processes_fd_frames_and_classic_only_client,
+)
+
+from rig.bus.pacer import WirePacer
+from rig.bus.server import BusServer, serving
+from rig.bus.wire import Bitrates
+
+
+@pytest.fixture
+def server(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[BusServer]:
+    opts = getattr(request, "param", {})
+    pacer = WirePacer(Bitrates(500_000, 2_000_000), txqueuelen=1000)
+    with serving(tmp_path / "b.sock", verbose=False, pacer=pacer, **opts) as srv:
+        yield srv
+
+
+@contextlib.contextmanager
+def _slow(tmp_path: Path, rate: int, txqueuelen: int = 10) -> Iterator[BusServer]:
+    with serving(
+        tmp_path / "s.sock", verbose=False, pacer=WirePacer(Bitrates(rate, rate), txqueuelen)
+    ) as srv:
+        yield srv
+
+
+@pytest.fixture
+def slow_server(tmp_path: Path) -> Iterator[BusServer]:
+    """1 kbit/s: a classic 8-byte frame holds the bus for ~0.1 s, so frames sent one after the
+    other by the test are all pending before the first one ends (a host stall of the vCPU is
+    shorter than that, docs/machine.md)."""
+    with _slow(tmp_path, 1000) as srv:
+        yield srv
+
+
+def _msg(can_id: int, data: bytes = b"") -> can.Message:
+    return can.Message(arbitration_id=can_id, is_extended_id=False, data=data)
+
+
+def _recv_all(bus: can.BusABC, n: int, timeout: float = 20.0) -> list[can.Message]:
+    out: list[can.Message] = []
+    deadline = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < deadline:
+        msg = bus.recv(0.5)
+        if msg is not None:
+            out.append(msg)
+    return out
+
+
+def test_back_to_back_frames_are_stamped_one_frame_time_apart(tmp_path: Path) -> None:
+    """Classic ID 0x000, DLC 0 is 53 bits SOF..intermission (docs/bus.md, worked out by hand:
+    34 zero bits SOF..CRC, 6 stuff bits, 13 tail bits). Sent as a burst, the frames leave back
+    to back: consecutive receive stamps (ends of EOF) are 53 bit times apart, 106 µs at
+    500 kbit/s; the first one is 50 bits (SOF..EOF) after its send."""
+    with (
+        _slow(tmp_path, 500_000) as srv,
+        can.Bus(interface="rigbus", channel=str(srv.path)) as tx,
+        can.Bus(interface="rigbus", channel=str(srv.path)) as rx,
+    ):
+        assert tx.wire_info == (1, 500_000, 500_000, 10)  # type: ignore[attr-defined]
+        for _ in range(8):
+            tx.send(_msg(0x000))
+        got = _recv_all(rx, 8)
+    assert len(got) == 8
+    gaps = [b.timestamp - a.timestamp for a, b in zip(got, got[1:], strict=False)]
+    # back to back as long as the next was queued before the previous one's intermission ended:
+    # the test's sends take µs, a frame 106 µs; a gap can only be longer (a stalled sender).
+    # Tolerance 0.5 bit (1 µs): an epoch stamp in a float resolves ~0.5 µs; 52 or 54 bits fail
+    assert min(gaps) == pytest.approx(106e-6, abs=1e-6)
+    assert sorted(gaps)[len(gaps) // 2] == pytest.approx(106e-6, abs=1e-6)
+
+
+def test_pending_frames_arbitrate_lowest_id_first(slow_server: BusServer) -> None:
+    """A's 0x300 takes the idle bus; B's 0x200 and C's 0x100 wait behind it and then go by
+    priority, not by send order: 0x300, 0x100, 0x200 (tests/test_arbitration.py has the model
+    alone). A node's own FIFO still holds: C's second frame 0x050 goes after its 0x100."""
+    path = str(slow_server.path)
+    with (
+        can.Bus(interface="rigbus", channel=path) as a,
+        can.Bus(interface="rigbus", channel=path) as b,
+        can.Bus(interface="rigbus", channel=path) as c,
+        can.Bus(interface="rigbus", channel=path) as listener,
+    ):
+        a.send(_msg(0x300))
+        b.send(_msg(0x200))
+        c.send(_msg(0x100))
+        c.send(_msg(0x050))
+        got = _recv_all(listener, 4)
+    assert [m.arbitration_id for m in got] == [0x300, 0x100, 0x050, 0x200]
+    stamps = [m.timestamp for m in got]
+    assert stamps == sorted(stamps)
+
+
+def test_full_transmit_queue_refuses_with_enobufs_on_the_next_send(tmp_path: Path) -> None:
+    """txqueuelen 3: the mailbox and 3 queued frames are taken at once (the first frame holds
+    the 1 kbit/s bus ~0.1 s), so of 7 frames sent in a burst 3 are refused; the sender learns
+    it from its next send (can.CanOperationError, errno ENOBUFS), and only the 4 taken frames
+    reach the other node."""
+    with (
+        _slow(tmp_path, 1000, txqueuelen=3) as srv,
+        can.Bus(interface="rigbus", channel=str(srv.path)) as tx,
+        can.Bus(interface="rigbus", channel=str(srv.path)) as rx,
+    ):
+        for i in range(7):
+            tx.send(_msg(0x100 + i))
+        deadline = time.monotonic() + 20
+        while tx.refused < 3 and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            tx.recv(0.5)  # reads the refusals (T_REFUSED packets) as they come
+        with pytest.raises(can.CanOperationError) as info:
+            tx.send(_msg(0x7FF))
+        assert info.value.error_code == errno.ENOBUFS
+        tx.send(_msg(0x7FF))  # reported once: the next send goes through
+        got = _recv_all(rx, 5)
+    assert [m.arbitration_id for m in got] == [0x100, 0x101, 0x102, 0x103, 0x7FF]
+    assert srv.pacer is not None and srv.pacer.stats.refused == 3
+
+
+def test_own_echo_is_the_tx_confirmation_with_the_receivers_stamp(slow_server: BusServer) -> None:
+    path = str(slow_server.path)
+    with (
+        can.Bus(interface="rigbus", channel=path, receive_own_messages=True) as tx,
+        can.Bus(interface="rigbus", channel=path) as rx,
+    ):
+        before = time.time()
+        tx.send(_msg(0x123, b"\x01\x02"))
+        echo = _recv_all(tx, 1)[0]
+        seen = _recv_all(rx, 1)[0]
+    assert not echo.is_rx and seen.is_rx
+    assert echo.timestamp == seen.timestamp
+    # 0x123 with 2 bytes is at least 44 + 16 bits before its end of EOF: >= 60 ms at 1 kbit/s
+    assert echo.timestamp - before >= 0.060
+
+
+def test_rig_bus_cli_announces_its_wire_and_ideal_keeps_instant_delivery(tmp_path: Path) -> None:
+    path = tmp_path / "c.sock"
+    for args, want in (
+        (["--bitrate", "250000", "--data-bitrate", "1000000", "--txqueuelen", "4"],
+         (1, 250_000, 1_000_000, 4)),
+        (["--wire", "ideal"], (0, 0, 0, 0)),
+    ):  # fmt: skip
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(path), "--quiet",
+             *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=dict(os.environ),
+        )  # fmt: skip
+        try:
+            assert proc.stdout is not None
+            line = proc.stdout.readline().decode()
+            assert "listening" in line, line
+            with can.Bus(interface="rigbus", channel=str(path)) as bus:
+                assert bus.wire_info == want  # type: ignore[attr-defined]
+        finally:
+            proc.terminate()
+            proc.wait(10)
+
+
+def test_bad_bitrate_is_one_clear_line(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(tmp_path / "d.sock"),
+         "--bitrate", "333333"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert "--bitrate" in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "d.sock").exists()
