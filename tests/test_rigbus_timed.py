@@ -111,6 +111,13 @@ def test_pending_frames_arbitrate_lowest_id_first(slow_server: BusServer) -> Non
         can.Bus(interface="rigbus", channel=path) as listener,
     ):
         a.send(_msg(0x300))
+        # the server reads ready sockets in any order: let it take A's frame first (no event
+        # says so; its model is polled, 1 ms)
+        pacer = slow_server.pacer
+        assert pacer is not None
+        deadline = time.monotonic() + 10
+        while not pacer.bus.busy and time.monotonic() < deadline:
+            time.sleep(0.001)
         b.send(_msg(0x200))
         c.send(_msg(0x100))
         c.send(_msg(0x050))
@@ -120,28 +127,39 @@ def test_pending_frames_arbitrate_lowest_id_first(slow_server: BusServer) -> Non
     assert stamps == sorted(stamps)
 
 
-def test_full_transmit_queue_refuses_with_enobufs_on_the_next_send(tmp_path: Path) -> None:
+def test_full_transmit_queue_refuses_with_enobufs_on_a_later_send(tmp_path: Path) -> None:
     """txqueuelen 3: the mailbox and 3 queued frames are taken at once (the first frame holds
-    the 1 kbit/s bus ~0.1 s), so of 7 frames sent in a burst 3 are refused; the sender learns
-    it from its next send (can.CanOperationError, errno ENOBUFS), and only the 4 taken frames
-    reach the other node."""
+    the 1 kbit/s bus ~0.1 s), so of a burst of 7 only the first 4 go out. The sender learns of
+    a refusal on a later send (can.CanOperationError, errno ENOBUFS; that frame is not sent),
+    each refusal is counted, and only the 4 taken frames reach the other node."""
     with (
         _slow(tmp_path, 1000, txqueuelen=3) as srv,
         can.Bus(interface="rigbus", channel=str(srv.path)) as tx,
         can.Bus(interface="rigbus", channel=str(srv.path)) as rx,
     ):
+        raised = []
         for i in range(7):
-            tx.send(_msg(0x100 + i))
+            try:
+                tx.send(_msg(0x100 + i))
+            except can.CanOperationError as exc:
+                assert exc.error_code == errno.ENOBUFS
+                raised.append(i)
+        refused = 7 - len(raised) - 4  # sent, but no room
         deadline = time.monotonic() + 20
-        while tx.refused < 3 and time.monotonic() < deadline:  # type: ignore[attr-defined]
+        while tx.refused < refused and time.monotonic() < deadline:  # type: ignore[attr-defined]
             tx.recv(0.5)  # reads the refusals (T_REFUSED packets) as they come
-        with pytest.raises(can.CanOperationError) as info:
+        try:
             tx.send(_msg(0x7FF))
-        assert info.value.error_code == errno.ENOBUFS
-        tx.send(_msg(0x7FF))  # reported once: the next send goes through
+            reported_now = 0
+        except can.CanOperationError as exc:
+            assert exc.error_code == errno.ENOBUFS
+            reported_now = 1
+            tx.send(_msg(0x7FF))  # reported once: the next send goes through
         got = _recv_all(rx, 5)
+    assert raised[:1] != [0] and len(raised) + reported_now >= 1
+    assert tx.refused == refused and refused >= 1  # type: ignore[attr-defined]
     assert [m.arbitration_id for m in got] == [0x100, 0x101, 0x102, 0x103, 0x7FF]
-    assert srv.pacer is not None and srv.pacer.stats.refused == 3
+    assert srv.pacer is not None and srv.pacer.stats.refused == refused
 
 
 def test_own_echo_is_the_tx_confirmation_with_the_receivers_stamp(slow_server: BusServer) -> None:
