@@ -127,8 +127,12 @@ def server_wire_args(wire: WireSpec, mode: str, db: Path) -> tuple[str, ...]:
     return ("--wire", "timed", "--dbc", str(db), f"--txqueuelen={wire.txqueuelen}", *rates)
 
 
-def check_server_wire(bus: can.BusABC, wire: WireSpec, mode: str, spec: BusSpec) -> None:
-    """In real time the server is the wire: one already running must be of the kind asked."""
+def check_server_wire(
+    bus: can.BusABC, wire: WireSpec, mode: str, spec: BusSpec, *, explicit: bool = True
+) -> None:
+    """In real time the server is the wire: one already running must be of the kind asked
+    (``explicit``: by ``--wire``; with ``auto`` the run takes the server's, and the summary
+    says which, ``timing.wire.kind``)."""
     if mode != "realtime":
         return
     if spec.interface != "rigbus":
@@ -140,7 +144,7 @@ def check_server_wire(bus: can.BusABC, wire: WireSpec, mode: str, spec: BusSpec)
         return
     info = getattr(bus, "wire_info", None)
     kind = "timed" if info is not None and info[0] == 1 else "ideal"
-    if kind != wire.kind:
+    if kind != wire.kind and explicit:
         raise RigError(
             f"the rig bus server at {spec} runs an {kind} wire, this run asks for a {wire.kind}"
             f" one: stop that server (it was started by hand or by another command), or run with"
@@ -224,7 +228,9 @@ def launch(
             capture = BusCapture(spec, db, run.capture)
 
         def check(bus: can.BusABC) -> None:
-            check_server_wire(bus, spec_doc.wire, opts.mode, spec)
+            check_server_wire(
+                bus, spec_doc.wire, opts.mode, spec, explicit=opts.wire.kind != "auto"
+            )
 
         _refuse_busy_bus(capture.bus if capture is not None else None, spec, db, check=check)
         if capture is not None:

@@ -146,8 +146,8 @@ def run_plant_process(
         log.close()
     t = report.to_dict(loop)
     if spec.mode == "realtime":  # the bus's own wire, as its server announced it
-        t["wire"] = describe(getattr(bus, "wire_info", None)) if wire.kind == "timed" else {
-            "kind": "ideal", "where": "bus"}  # fmt: skip
+        info = getattr(bus, "wire_info", None)  # a rigbus server's; None on vcan0 & co.
+        t["wire"] = describe(info) if info is not None else {"kind": "ideal", "where": "bus"}
     if out is not None:
         if loop.link is not None:
             write_wire_log(loop.link, out.wire_log)

@@ -192,25 +192,49 @@ HilRunner = Callable[..., HilRun]
 @pytest.fixture
 def hil_run(request: pytest.FixtureRequest, canrig_bus: str, canrig_workdir: Path) -> HilRunner:
     """``hil_run(road=..., case=..., controller=..., duration=..., mode=..., faults=[...],
-    on_started=callback(procs)) -> HilRun``: one scenario over the test's bus."""
+    wire=..., traffic=[...], on_started=callback(procs)) -> HilRun``: one scenario over the
+    test's bus. The wire options are ``rig launch``'s (docs/bus.md): ``wire`` ("auto", "timed",
+    "ideal" or a ``rig.run.spec.WireSpec``), ``traffic`` (``--traffic`` specs), ``bitrate``,
+    ``data_bitrate``, ``ecu_exec_us``, ``txqueuelen``; wire faults go in ``faults``
+    ("biterror:ECU_Actuator:0.1-0.2", "busoff:ECU:..."). A real-time run on the timed wire gets
+    a rigbus server of its own (the test's bus is an ideal one)."""
+    from dataclasses import replace
+
     from rig.model.scenario import Scenario
     from rig.run.faults import parse_faults
     from rig.run.launcher import LaunchOptions, launch
+    from rig.run.spec import WireSpec
 
     count = {"n": 0}
 
     def run(
         *, mode: str | None = None, faults: tuple[str, ...] | list[str] = (),
         timeout_ticks: int = 5, capture: bool = True, rerun: bool = True,
-        on_started: Callable[[dict[str, Any]], None] | None = None, **scenario: Any,
+        on_started: Callable[[dict[str, Any]], None] | None = None,
+        wire: str | WireSpec = "auto", traffic: tuple[str, ...] | list[str] = (),
+        bitrate: int | None = None, data_bitrate: int | None = None,
+        ecu_exec_us: float | None = None, txqueuelen: int | None = None, **scenario: Any,
     ) -> HilRun:  # fmt: skip
         sc = Scenario().replace(impl="hil", **scenario)
-        opts = LaunchOptions(
-            bus=canrig_bus, mode=mode or request.config.getoption("--canrig-mode"),
-            timeout_ticks=timeout_ticks, capture=capture, rerun=rerun, progress=False,
-            faults=parse_faults(faults),
-        )  # fmt: skip
+        spec = wire if isinstance(wire, WireSpec) else WireSpec(kind=wire)
+        given: dict[str, Any] = {
+            "traffic": tuple(traffic),
+            "nominal_bitrate": bitrate,
+            "data_bitrate": data_bitrate,
+            "txqueuelen": txqueuelen,
+            "ecu_exec_s": None if ecu_exec_us is None else round(ecu_exec_us * 1e3) / 1e9,
+        }
+        spec = replace(spec, **{k: v for k, v in given.items() if v not in (None, ())})
+        mode = mode or request.config.getoption("--canrig-mode")
         count["n"] += 1
+        bus = canrig_bus
+        if mode == "realtime" and spec.kind == "timed" and bus.startswith("rigbus:"):
+            n = count["n"]
+            bus = f"rigbus:{canrig_workdir / f'timed{n}.sock'}"  # a timed server of its own
+        opts = LaunchOptions(
+            bus=bus, mode=mode, timeout_ticks=timeout_ticks, capture=capture, rerun=rerun,
+            progress=False, faults=parse_faults(faults), wire=spec,
+        )  # fmt: skip
         folder = canrig_workdir / f"run{count['n']}-{sc.road}-{sc.case}-{sc.controller}"
         result = launch(sc, folder, opts, on_started=on_started)
         return HilRun(result.folder, result.summary, result.healthy, result.problems)
