@@ -1,0 +1,55 @@
+"""Real time on the timed rigbus server: background traffic above the rig's frames in priority
+makes the actuator frame miss its deadline (issue 14, done-when), and the same load below them
+in priority does not, so the stale ticks come from arbitration, not from the CPU the traffic
+process takes (both runs send the same frames at the same rate).
+
+The bound is the model's: ``rig sim --impl hil`` with the same traffic and an ECU that answers
+in 0 µs (no process on a real host is faster) gives the stale ticks arbitration alone causes;
+a real-time run adds process wake-ups and the ECU's own compute time, which only delay the
+answer. Half of that count is required (the phases of traffic and ticks differ from run to
+run), and the high-priority run must have clearly more stale ticks than the low-priority one.
+Counts only, no wall-clock durations (docs/machine.md: the host stalls these vCPUs).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from rig.model.scenario import Scenario
+from rig.run.sim import run_offline_hil
+from rig.run.spec import WireSpec
+
+HIGH = "load:60:0x050,0x051"  # above RIG_Sensors (0x100) and ECU_Actuator (0x110)
+LOW = "load:60:0x700,0x701"  # below every frame of the rig
+SCENARIO: dict[str, Any] = {"road": "random", "case": "II", "controller": "qlf", "duration": 1.0}
+
+pytestmark = [pytest.mark.realtime, pytest.mark.slow]
+
+
+def _model_stale(traffic: str) -> int:
+    sc = Scenario().replace(impl="hil", **SCENARIO)
+    wire = WireSpec("timed", ecu_exec_s=0.0, traffic=(traffic,))
+    _plant, _ecu, loop = run_offline_hil(sc, wire=wire)
+    return int(loop.health.stale_ticks)
+
+
+def test_high_priority_traffic_makes_stale_ticks_in_real_time(hil_run: Any) -> None:
+    floor = _model_stale(HIGH) // 2
+    assert floor >= 100  # the model: 410 of 1000 ticks stale at 60 % above the rig's IDs
+    assert _model_stale(LOW) <= 10  # ... and none from the same load below them
+    runs = {
+        t: hil_run(mode="realtime", wire="timed", traffic=[t], rerun=False, **SCENARIO)
+        for t in (HIGH, LOW)
+    }
+    stale = {t: r.summary["timing"]["stale_ticks"] for t, r in runs.items()}
+    n = runs[HIGH].summary["timing"]["ticks_run"]
+    for r in runs.values():
+        assert r.summary["run"]["wire"] == "timed"
+        assert r.summary["timing"]["wire"]["kind"] == "timed"
+        assert r.summary["timing"]["wire"]["where"] == "bus server"
+    print(f"stale ticks of {n}: {stale}, model floor {floor}")
+    assert stale[HIGH] >= floor, (stale, floor)
+    # the same frames at the same rate, only their IDs differ: a fifth of the run apart at least
+    assert stale[HIGH] >= stale[LOW] + n // 5, stale
