@@ -95,3 +95,27 @@ def test_stopping_the_ecu_for_a_window_trips_the_failsafe_and_it_recovers(
     assert t["failsafe_ticks"] == gap[-1] + 1 - (gap[0] + 4)  # left at the first fresh tick
     assert fresh[gap[-1] + 1 :].size > 0 and np.all(fresh[gap[-1] + 1 :] == 1.0)
     assert not run.healthy and any("fail-safe" in p for p in run.problems)
+
+
+def test_hil_run_takes_the_wire_options_of_rig_launch(hil_run: Any) -> None:
+    """``hil_run(traffic=..., ecu_exec_us=..., txqueuelen=..., wire=...)`` reach the run: the
+    lockstep run has the stale ticks the offline model gives for the same options (bit for
+    bit, docs/bus.md "The timed link"), and ``wire="ideal"`` turns the model off."""
+    from rig.model.scenario import Scenario
+    from rig.run.sim import run_offline_hil
+    from rig.run.spec import WireSpec
+
+    sc: dict[str, Any] = {"road": "random", "case": "II", "controller": "qlf", "duration": 0.3}
+    traffic = "load:60:0x050,0x051"
+    run = hil_run(traffic=[traffic], ecu_exec_us=250.0, txqueuelen=4, rerun=False, **sc)
+    wire = WireSpec("timed", ecu_exec_s=250e-6, txqueuelen=4, traffic=(traffic,))
+    _p, _e, loop = run_offline_hil(Scenario().replace(impl="hil", **sc), wire=wire)
+    _p, _e, default = run_offline_hil(
+        Scenario().replace(impl="hil", **sc), wire=WireSpec("timed", traffic=(traffic,))
+    )
+    assert loop.health.stale_ticks != default.health.stale_ticks  # the options matter ...
+    assert run.timing["stale_ticks"] == loop.health.stale_ticks > 0  # ... and got through
+    assert run.summary["run"]["wire"] == "timed" and run.summary["run"]["traffic"] == [traffic]
+    assert run.timing["wire"]["ecu_exec_us"] == pytest.approx(250.0)
+    ideal = hil_run(wire="ideal", rerun=False, **sc)
+    assert ideal.summary["run"]["wire"] == "ideal" and ideal.timing["stale_ticks"] == 0

@@ -1,4 +1,6 @@
-"""The timed wire on the wall clock: the rigbus server's scheduler (docs/bus.md, "Real time").
+"""The timed wire on the wall clock: the rigbus server's scheduler.
+
+docs/bus.md, "The timed wire in real time", describes it for users.
 
 The server (``rig.bus.server``) hands every data or remote frame a client sends to a
 ``WirePacer`` instead of fanning it out at once. Each client is a node of one

@@ -46,10 +46,11 @@ from rig.run.folder import RunFolder, check_destination, commit, discard, stage
 from rig.run.health import EXIT_CODES
 from rig.run.injector import Injector
 from rig.run.pinning import AUTO_CPU as AUTO_CPU  # the CLI's --pin auto
-from rig.run.pinning import allowed_cpus, pin_cpu, release_cpu
 from rig.run.pinning import pin as _pin
+from rig.run.pinning import pin_cpu, release_cpu
 from rig.run.progress import Progress
 from rig.run.sched import Scheduling, set_fifo
+from rig.run.server_wire import check_server_wire, other_cpu, server_wire_args
 from rig.run.spec import DEFAULT_TIMEOUT_TICKS, PlantSpec, WireSpec
 from rig.run.timed_link import check_inputs
 from rig.run.validate import check_output_dir, check_run
@@ -115,41 +116,6 @@ def resolve_bus(
     if parsed.interface == "rigbus":
         handle = ensure_server(parsed.channel, idle_exit=10.0, wire_args=wire_args)
     return parsed, handle
-
-
-def server_wire_args(wire: WireSpec, mode: str, db: Path) -> tuple[str, ...]:
-    """The ``rig bus`` wire options of a run: timed on the wall clock in real time (the
-    plant's model does it on simulated time in lockstep, so that server stays ideal)."""
-    if mode != "realtime" or wire.kind != "timed":
-        return IDEAL_SERVER
-    rates = [f"--bitrate={wire.nominal_bitrate}"] if wire.nominal_bitrate else []
-    rates += [f"--data-bitrate={wire.data_bitrate}"] if wire.data_bitrate else []
-    return ("--wire", "timed", "--dbc", str(db), f"--txqueuelen={wire.txqueuelen}", *rates)
-
-
-def check_server_wire(
-    bus: can.BusABC, wire: WireSpec, mode: str, spec: BusSpec, *, explicit: bool = True
-) -> None:
-    """In real time the server is the wire: one already running must be of the kind asked
-    (``explicit``: by ``--wire``; with ``auto`` the run takes the server's, and the summary
-    says which, ``timing.wire.kind``)."""
-    if mode != "realtime":
-        return
-    if spec.interface != "rigbus":
-        if wire.kind == "timed":
-            raise RigError(
-                f"--wire timed in real time is the rigbus server's wire; {spec} has none: use"
-                " --bus rigbus, or --wire ideal"
-            )
-        return
-    info = getattr(bus, "wire_info", None)
-    kind = "timed" if info is not None and info[0] == 1 else "ideal"
-    if kind != wire.kind and explicit:
-        raise RigError(
-            f"the rig bus server at {spec} runs an {kind} wire, this run asks for a {wire.kind}"
-            f" one: stop that server (it was started by hand or by another command), or run with"
-            f" --wire {kind}"
-        )
 
 
 def launch(
@@ -254,7 +220,7 @@ def launch(
                 preexec_fn=die_with_parent,
             )  # fmt: skip
             # background traffic is another node, not part of the rig: off the rig's CPU
-            _pin(procs[name].pid, _other_cpu(cpu) if name == "traffic" else cpu)
+            _pin(procs[name].pid, other_cpu(cpu) if name == "traffic" else cpu)
             if opts.rt_priority is not None:
                 set_fifo(sched, name, procs[name].pid, opts.rt_priority)
         if sched.refused:
@@ -355,12 +321,6 @@ def _refuse_busy_bus(
     finally:
         if own:
             bus.shutdown()
-
-
-def _other_cpu(cpu: int | None) -> int | None:
-    """A CPU other than the rig's (None: none pinned, or no other CPU)."""
-    others = [c for c in allowed_cpus() if c != cpu] if cpu is not None else []
-    return others[0] if others else None
 
 
 def _viewer_url(opts: LaunchOptions) -> str | None:

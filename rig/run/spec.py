@@ -66,10 +66,6 @@ class WireSpec:
             return self
         return replace(self, kind="timed" if interface == "rigbus" else "ideal")
 
-    @property
-    def rates(self) -> tuple[int | None, int | None]:
-        return self.nominal_bitrate, self.data_bitrate
-
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["traffic"] = list(self.traffic)
