@@ -165,6 +165,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         "by_status": c.by_status,
         "evidence": core.evidence.to_dict(),
         "sent": dict(core.sent),
+        "refused": end.refused,  # frames the bus refused (ENOBUFS), lost
     }
     if args.stats is not None:
         args.stats.parent.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ wall clock to notice a silent plant: in real-time mode, after ``stale_s`` it com
 
 from __future__ import annotations
 
+import errno
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,6 +28,9 @@ class EcuExit:
 
     reason: str  # "done" | "plant silent" | "stopped" | "bus lost"
     detail: str = ""
+    #: frames the bus refused with ENOBUFS (a full transmit queue on a timed bus): lost, as on
+    #: SocketCAN, and the loop goes on
+    refused: int = 0
 
 
 def run_ecu(
@@ -42,14 +46,24 @@ def run_ecu(
     """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``.
     ``wall_time`` collects the epoch time of every answered sensor frame (one per record row)."""
     sensor_id = core.sensor_id
-    send, recv, on_message = bus.send, bus.recv, core.on_message
+    recv, on_message = bus.recv, core.on_message
+    refused = [0]
+
+    def send(msg: can.Message) -> None:
+        try:
+            bus.send(msg)
+        except can.CanOperationError as exc:
+            if exc.error_code != errno.ENOBUFS:
+                raise
+            refused[0] += 1  # a full transmit queue: this frame is lost, the ECU goes on
+
     # Times are the frames' receive timestamps (epoch s); the clock is read only on a timeout:
     # inside the UML guest every clock read is a ~30 µs syscall.
     last_sensor: float | None = None
     try:
         while True:
             if should_stop():
-                return EcuExit("stopped")
+                return EcuExit("stopped", refused=refused[0])
             msg = recv(timeout=stale_s)
             if msg is None:
                 if last_sensor is not None:
@@ -57,7 +71,9 @@ def run_ecu(
                     if silent >= idle_exit_s:
                         for out in core.stale():
                             send(out)
-                        return EcuExit("plant silent", f"no sensor frame for {silent:.1f} s")
+                        return EcuExit(
+                            "plant silent", f"no sensor frame for {silent:.1f} s", refused[0]
+                        )
                     if silent >= stale_s and core.plant_realtime:
                         for out in core.stale():
                             send(out)
@@ -82,6 +98,6 @@ def run_ecu(
                     if after_answer is not None:
                         after_answer()
             if core.done:
-                return EcuExit("done")
+                return EcuExit("done", refused=refused[0])
     except can.CanError as exc:
-        return EcuExit("bus lost", str(exc))
+        return EcuExit("bus lost", str(exc), refused[0])

@@ -53,3 +53,21 @@ def test_high_priority_traffic_makes_stale_ticks_in_real_time(hil_run: Any) -> N
     assert stale[HIGH] >= floor, (stale, floor)
     # the same frames at the same rate, only their IDs differ: a fifth of the run apart at least
     assert stale[HIGH] >= stale[LOW] + n // 5, stale
+
+
+def test_a_full_transmit_queue_loses_frames_and_the_run_goes_on(hil_run: Any) -> None:
+    """txqueuelen 0: a node holds one frame (its mailbox) until that frame's end of EOF. The
+    plant sends RIG_Status right behind RIG_Sensors every 10 ms and the ECU ECU_Status right
+    behind ECU_Actuator, so those are refused (ENOBUFS) while the first is on the wire (~230 /
+    ~110 µs). Each process learns it on a later send, loses that frame, and carries on, as a
+    SocketCAN application does: the run completes, and both count what they lost."""
+    run = hil_run(mode="realtime", wire="timed", txqueuelen=0, rerun=False,
+                  **{**SCENARIO, "duration": 0.3})  # fmt: skip
+    t = run.timing
+    assert t["ticks_run"] == t["ticks_planned"] == 300
+    assert t["exit_codes"] == {"ecu": 0, "plant": 0}
+    assert t["bus_error"] is None
+    assert t["wire"]["txqueuelen"] == 0
+    lost = {k: v["count"] for k, v in t["evidence"].items() if k.startswith("wire:enobufs:")}
+    assert sum(lost.values()) >= 1, t["evidence"]
+    assert t["ecu"]["refused"] >= 1

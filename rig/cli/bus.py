@@ -150,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
             f"timed wire {pacer.rates.nominal} / {pacer.rates.data} bit/s,"
             f" txqueuelen {pacer.txqueuelen}"
         )  # fmt: skip
-        print(f"rig bus: listening on {where} ({wire})", flush=True)
+        print(f"rig bus: listening on {where}", flush=True)
+        print(f"rig bus: {wire}", flush=True)
         server.serve_forever()
         if pacer is not None:
             log.info("%s", pacer.stats)

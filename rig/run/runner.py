@@ -9,6 +9,7 @@ docs/machine.md), so lateness, overruns and stale actuator frames are counted an
 
 from __future__ import annotations
 
+import errno
 import time
 from array import array
 from collections.abc import Callable
@@ -195,7 +196,13 @@ def run_plant(
                 answer_by = now + (DEGRADED_WAIT_S if degraded else LOCKSTEP_ANSWER_TIMEOUT_S)
             plan = loop.begin_tick(k, late=late)
             for msg in plan.frames:
-                send(msg)
+                try:
+                    send(msg)
+                except can.CanOperationError as exc:  # a full queue on a timed bus: lost
+                    if exc.error_code != errno.ENOBUFS:
+                        raise
+                    name = loop.codec.db.get_message_by_frame_id(msg.arbitration_id).name
+                    loop.evidence.add(f"wire:enobufs:{name}", k)
             if not plan.expect_answer:
                 answer_by = min(answer_by, now + (budget if realtime else DEGRADED_WAIT_S))
             fresh = seen = False

@@ -64,6 +64,12 @@ def format_wire(wire: Mapping[str, Any] | None) -> list[str]:
     """Human lines for a ``timing.wire`` section."""
     if not wire or wire.get("kind") != "timed":
         return ["  wire: ideal (not modelled: a frame takes whatever time the bus itself takes)"]
+    if wire.get("where") == "bus server":  # real time: the paced rigbus server (rig.bus.pacer)
+        return [
+            f"  wire: timed by the bus server on the wall clock,"
+            f" {wire['nominal_bitrate'] / 1e3:g}k/{wire['data_bitrate'] / 1e6:g}M bit/s,"
+            f" txqueuelen {wire['txqueuelen']}"
+        ]
     lines = [
         f"  wire: timed, {wire['nominal_bitrate'] / 1e3:g}k/{wire['data_bitrate'] / 1e6:g}M bit/s,"
         f" ECU execution {wire['ecu_exec_us']:g} µs, deadline {wire['deadline_us']:g} µs;"
