@@ -117,6 +117,9 @@ def _stats(rtts: list[int]) -> tuple[float, float, float]:
     return s[len(s) // 2] / 1e3, s[min(len(s) - 1, int(len(s) * 0.99))] / 1e3, s[-1] / 1e3
 
 
+RIG_BUS = [sys.executable, "-m", "rig.cli.main", "bus"]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("-n", type=int, default=20000, help="ping-pongs per case (default 20000)")
@@ -127,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="rigbench-") as tmp:
         path = Path(tmp) / "bench.sock"
         server = subprocess.Popen(
-            [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(path), "--quiet"],
+            # the transport alone: an ideal wire (a timed one paces frames at the bit rate)
+            [*RIG_BUS, "--channel", str(path), "--quiet", "--wire", "ideal"],
             stdout=subprocess.DEVNULL,
         )
         try:
