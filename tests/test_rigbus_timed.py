@@ -210,3 +210,29 @@ def test_bad_bitrate_is_one_clear_line(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert "--bitrate" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "d.sock").exists()
+
+
+def test_a_launch_takes_a_running_servers_wire_only_when_not_told_otherwise(
+    server: BusServer, tmp_path: Path
+) -> None:
+    """Real time: the server is the wire. With ``--wire auto`` a running server is used as it
+    is; an explicit ``--wire`` that differs from it is refused with one clear line, as is
+    ``--wire timed`` on a bus without a paced server (vcan0)."""
+    from rig.bus.spec import BusSpec
+    from rig.errors import RigError
+    from rig.run.server_wire import check_server_wire, server_wire_args
+    from rig.run.spec import WireSpec
+
+    spec = BusSpec("rigbus", str(server.path))
+    with can.Bus(interface="rigbus", channel=str(server.path)) as bus:  # a timed server
+        check_server_wire(bus, WireSpec("timed"), "realtime", spec)
+        check_server_wire(bus, WireSpec("ideal"), "realtime", spec, explicit=False)
+        check_server_wire(bus, WireSpec("ideal"), "lockstep", spec)  # the plant models it
+        with pytest.raises(RigError, match="has the timed wire, this run asks for the ideal one"):
+            check_server_wire(bus, WireSpec("ideal"), "realtime", spec)
+        with pytest.raises(RigError, match="--bus rigbus"):
+            check_server_wire(bus, WireSpec("timed"), "realtime", BusSpec("socketcan", "vcan0"))
+    db = tmp_path / "x.dbc"
+    assert server_wire_args(WireSpec("timed"), "lockstep", db) == ("--wire", "ideal")
+    args = server_wire_args(WireSpec("timed", nominal_bitrate=250_000), "realtime", db)
+    assert args[:2] == ("--wire", "timed") and "--bitrate=250000" in args

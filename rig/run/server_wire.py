@@ -42,9 +42,9 @@ def check_server_wire(
     kind = "timed" if info is not None and info[0] == 1 else "ideal"
     if kind != wire.kind and explicit:
         raise RigError(
-            f"the rig bus server at {spec} runs an {kind} wire, this run asks for a {wire.kind}"
-            f" one: stop that server (it was started by hand or by another command), or run with"
-            f" --wire {kind}"
+            f"the rig bus server at {spec} has the {kind} wire, this run asks for the"
+            f" {wire.kind} one: stop that server (started by hand or by another command), or run"
+            f" with --wire {kind}"
         )
 
 
