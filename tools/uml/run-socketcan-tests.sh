@@ -25,7 +25,7 @@ paths=(tests)
 start=$(date +%s.%N)
 set +e
 "$py" "$here/uml.py" run --rw "$cache" -C "$repo" --timeout "${CANRIG_SOCKETCAN_TIMEOUT:-1500}" -- \
-    "$py" -m pytest -m "socketcan or hil" --junitxml="$junit" -o junit_family=xunit1 "${paths[@]}" "$@"
+    "$py" -m pytest -m "(socketcan or hil) and not rigbus_only" --junitxml="$junit" -o junit_family=xunit1 "${paths[@]}" "$@"
 rc=$?
 set -e
 end=$(date +%s.%N)
