@@ -20,9 +20,9 @@ from ecu.runtime import DEFAULT_IDLE_EXIT_S, DEFAULT_STALE_S, run_ecu
 from rig.bus.spec import open_bus
 from rig.choices import CASES, CONTROLLERS, SPLITS
 from rig.comm.dbc import dbc_path
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS
 from rig.comm.recordfile import CHUNK_S, RecordWriter
 from rig.comm.records import ECU_FIELDS
+from rig.comm.rignames import rig_names, run_dbc
 from rig.comm.roles import check_force_range, load_checked
 from rig.errors import RigError
 from rig.process import StopFlag, lock_memory_if_asked
@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="answer the plant's sensor frames on a bus")
     run.add_argument("--bus", default="auto", help="bus spec: auto, rigbus[:PATH], socketcan:vcan0")
     run.add_argument("--dbc", default=None, help="communication matrix (default: dbc/canrig.dbc)")
+    run.add_argument(
+        "--map", default=None, help="rig map naming the frames and signals (default: the "
+        "built-in dbc/canrig.toml)",
+    )  # fmt: skip
     run.add_argument("--controller", choices=CONTROLLERS, default="qlf")
     run.add_argument("--case", choices=CASES, default="II", help="reference case (eqs 58-59)")
     run.add_argument("--split", choices=SPLITS, default="exact")
@@ -100,13 +104,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_number(args.idle_exit, "--idle-exit", "s")
     _check_writable(args.record, "--record")
     _check_writable(args.stats, "--stats")
-    codec = load_checked(args.dbc)
-    check_force_range(codec, args.u_max, dbc_path(args.dbc), "--u-max")
+    names = rig_names(args.map)
+    dbc = run_dbc(args.map, args.dbc)
+    codec = load_checked(dbc, names)
+    check_force_range(codec, args.u_max, dbc_path(dbc), "--u-max", names)
     params = dataclasses.replace(ControllerParams(), split=args.split, u_max=args.u_max)
-    ctrl = make_controller(args.controller, args.case, params, codec.cycle_time_s(SENSORS))
-    core = EcuCore(ctrl, args.controller, codec)
+    ctrl = make_controller(args.controller, args.case, params, codec.cycle_time_s(names.sensors))
+    core = EcuCore(ctrl, args.controller, codec, names)
     # what the ECU consumes, and its own IDs: a frame of those from elsewhere is a second sender
-    ids = [codec[name].frame_id for name in (SENSORS, RIG_STATUS, ACTUATOR, ECU_STATUS)]
+    frames = (names.sensors, names.rig_status, names.actuator, names.ecu_status)
+    ids = [codec[name].frame_id for name in frames]
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
     stop = StopFlag()
     memory = lock_memory_if_asked()

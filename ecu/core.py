@@ -17,7 +17,6 @@ from ecu.controllers import BarrierViolation, Command, Controller, Diagnostics, 
 from rig.comm.codec import Codec, E2EStatus
 from rig.comm.dbc import choice, choices
 from rig.comm.evidence import Evidence
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS, STATE_SIGNALS
 from rig.comm.records import (
     DIAGNOSTIC_FIELDS,
     ECU_FIELDS,
@@ -26,9 +25,11 @@ from rig.comm.records import (
     ecu_row,
     record_from_rows,
 )
+from rig.comm.rignames import HALF_CAR_STATES, RigNames, check_names, rig_names
 
-# The controller's inputs carry the DBC's names, and its diagnostics are the record's fields.
-if Measurement._fields != STATE_SIGNALS or Diagnostics._fields != DIAGNOSTIC_FIELDS:
+# The controller's inputs are the half-car's states x1..x8 (the rig map binds each to a sensor
+# signal, rig.comm.rignames), and its diagnostics are the record's fields.
+if Measurement._fields != HALF_CAR_STATES or Diagnostics._fields != DIAGNOSTIC_FIELDS:
     raise ImportError("ecu.controllers Measurement/Diagnostics differ from rig.comm's contract")
 
 
@@ -50,23 +51,33 @@ _REJECTED_DIAG = (math.nan,) * len(DIAGNOSTIC_FIELDS)
 class EcuCore:
     """Answers every sensor frame: E2E check, controller step, actuator frame (+ status)."""
 
-    def __init__(self, controller: Controller, kind: str, codec: Codec) -> None:
+    def __init__(
+        self, controller: Controller, kind: str, codec: Codec, names: RigNames | None = None
+    ) -> None:
         self.controller = controller
         self.kind = kind
         self.codec = codec
-        self.dt = codec.cycle_time_s(SENSORS)
-        self.status_every = max(1, round(codec.cycle_time_s(ECU_STATUS) / self.dt))
-        self._sensors = codec[SENSORS]
-        self._actuator = codec[ACTUATOR]
-        self._status = codec[ECU_STATUS]
+        #: the frames and signals it consumes and sends, named by the rig map (default
+        #: dbc/canrig.toml); its own diagnostics keep the ECU's names
+        self.names = n = names if names is not None else rig_names()
+        check_names(n, codec)
+        self.dt = codec.cycle_time_s(n.sensors)
+        self.status_every = max(1, round(codec.cycle_time_s(n.ecu_status) / self.dt))
+        self._sensors = codec[n.sensors]
+        self._actuator = codec[n.actuator]
+        self._status = codec[n.ecu_status]
+        self._rig_status = codec[n.rig_status]
         self.sensor_id = self._sensors.frame_id
+        self._tick, self._state_signals, self._echo = n.tick, n.states, n.echo
+        self._forces = n.forces
+        self._rig_state, self._rig_mode = n.status["state"], n.status["mode"]
         # enum values from the DBC's VAL_ tables (ECU_Status.State/Controller, RIG_Status.*)
-        self._states = choices(self._status.message, "State")
+        self._states = choices(self._status.message, n.ecu_state)
         self._controller_code = choice(self._status.message, "Controller", kind)
-        rig_status = codec[RIG_STATUS].message
-        self._rig_init = choice(rig_status, "State", "init")
-        self._rig_done = choice(rig_status, "State", "done")
-        self._rig_realtime = choice(rig_status, "Mode", "realtime")
+        rig_status = self._rig_status.message
+        self._rig_init = choice(rig_status, self._rig_state, "init")
+        self._rig_done = choice(rig_status, self._rig_state, "done")
+        self._rig_realtime = choice(rig_status, self._rig_mode, "realtime")
         self.state = self._states["init"]
         self.done = False
         #: RIG_Status.Mode: 0 lockstep, 1 real time. In lockstep the plant owns all timing, so
@@ -76,8 +87,8 @@ class EcuCore:
         #: Every anomaly the ECU saw, counted with its first tick (rig.comm.evidence).
         self.evidence = Evidence()
         #: Frames the ECU put on the bus, by name (the capture checks nobody else sent any).
-        self.sent: dict[str, int] = {ACTUATOR: 0, ECU_STATUS: 0}
-        self._own_ids = {self._actuator.frame_id: ACTUATOR, self._status.frame_id: ECU_STATUS}
+        self.sent: dict[str, int] = {n.actuator: 0, n.ecu_status: 0}
+        self._own_ids = {self._actuator.frame_id: n.actuator, self._status.frame_id: n.ecu_status}
         self._last_tick = -1
         #: One row per sensor frame with a trustworthy Tick (rig.comm.records.EcuRow).
         self.rows: list[EcuRow] = []
@@ -95,13 +106,13 @@ class EcuCore:
             return []
         if fid == self._sensors.frame_id:
             return self._on_sensors(msg, reply)
-        if fid == self.codec[RIG_STATUS].frame_id:
-            status, values = self.codec[RIG_STATUS].decode(msg.data)
+        if fid == self._rig_status.frame_id:
+            status, values = self._rig_status.decode(msg.data)
             if status is not E2EStatus.OK:
-                self.evidence.add(f"e2e:{RIG_STATUS}:{status.name}", self._last_tick)
+                self.evidence.add(f"e2e:{self.names.rig_status}:{status.name}", self._last_tick)
             if status.accepted:
-                self.plant_realtime = int(values["Mode"]) == self._rig_realtime
-                state = int(values["State"])
+                self.plant_realtime = int(values[self._rig_mode]) == self._rig_realtime
+                state = int(values[self._rig_state])
                 if state == self._rig_done:
                     self.done = True
                 elif state == self._rig_init:
@@ -117,8 +128,8 @@ class EcuCore:
         c.by_status[status.name] = c.by_status.get(status.name, 0) + 1
         trusted = status not in (E2EStatus.WRONG_LENGTH, E2EStatus.CRC_ERROR)
         if status is not E2EStatus.OK:
-            at = int(values["Tick"]) if trusted else self._last_tick
-            self.evidence.add(f"e2e:{SENSORS}:{status.name}", at)
+            at = int(values[self._tick]) if trusted else self._last_tick
+            self.evidence.add(f"e2e:{self.names.sensors}:{status.name}", at)
         if not status.accepted:
             # Not acted on (docs/health.md, "E2E reactions"): no actuator frame, so the plant
             # holds its last command and counts the tick toward its fail-safe timeout; and
@@ -126,13 +137,13 @@ class EcuCore:
             c.sensor_rejected += 1
             self.state = self._states["failsafe_e2e"]
             if trusted:
-                tick = int(values["Tick"])
+                tick = int(values[self._tick])
                 self.rows.append(ecu_row(tick, tick * self.dt, _REJECTED_DIAG, EcuStatus.REJECTED))
             return [self.status_message()] if reply else []
         c.sensor_frames += 1
         self.state = self._states["run"]
-        tick = self._last_tick = int(values["Tick"])
-        y = Measurement(*(values[name] for name in STATE_SIGNALS))
+        tick = self._last_tick = int(values[self._tick])
+        y = Measurement(*(values[name] for name in self._state_signals))
         t = tick * self.dt
         row_status = EcuStatus.ANSWERED if reply else EcuStatus.SKIPPED
         try:
@@ -155,15 +166,13 @@ class EcuCore:
     def actuator_message(self, tick: int, uf: float, ur: float) -> can.Message:
         """ECU_Actuator answering ``tick`` (counted as sent; a force beyond the DBC range is
         clamped by the codec and counted as evidence)."""
-        clamps = self._actuator.clamps
-        before = clamps["ForceFront"], clamps["ForceRear"]
-        msg = self._actuator.message_for(
-            {"TickEcho": tick & 0xFFFF, "ForceFront": uf, "ForceRear": ur}
-        )
-        for name, was in zip(("ForceFront", "ForceRear"), before, strict=True):
+        clamps, (front, rear), n = self._actuator.clamps, self._forces, self.names
+        before = clamps[front], clamps[rear]
+        msg = self._actuator.message_for({self._echo: tick & n.echo_mask, front: uf, rear: ur})
+        for name, was in zip(self._forces, before, strict=True):
             if clamps[name] != was:
-                self.evidence.add(f"clamp:{ACTUATOR}.{name}", tick, clamps[name] - was)
-        self.sent[ACTUATOR] += 1
+                self.evidence.add(f"clamp:{n.actuator}.{name}", tick, clamps[name] - was)
+        self.sent[n.actuator] += 1
         return msg
 
     def stale(self) -> list[can.Message]:
@@ -186,11 +195,11 @@ class EcuCore:
     def status_message(self) -> can.Message:
         """ECU_Status (counted as sent: every caller puts it on the bus)."""
         d = self.controller.diag
-        self.sent[ECU_STATUS] += 1
+        self.sent[self.names.ecu_status] += 1
         return self._status.message_for(
             {
                 "Controller": self._controller_code,
-                "State": self.state,
+                self.names.ecu_state: self.state,
                 "SensorErrors": self.counters.sensor_rejected,
                 "Theta1Hat": d.theta1_hat,
                 "Theta2Hat": d.theta2_hat,

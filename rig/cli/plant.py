@@ -94,8 +94,8 @@ def run_fmu(args: argparse.Namespace) -> int:
     from rig.run.fmu_plant import FmuRun
     from rig.run.fmu_plant import run as run_fmu_plant
 
-    if args.fmu is None or args.map is None:
-        raise RigError("--fmu and --map go together: give the FMU and the rig map binding it")
+    if args.map is None:
+        raise RigError("--fmu needs --map: give the rig map binding the FMU to the DBC")
     scenario = load_scenario(args)
     return run_fmu_plant(FmuRun(
         fmu=args.fmu, map=args.map, bus=args.bus, mode=args.mode, dbc=args.dbc,
@@ -118,20 +118,25 @@ def _load(cls: Any, path: Path) -> Any:
 def run(args: argparse.Namespace) -> int:
     from rig.bus.spec import parse_spec
     from rig.comm.dbc import dbc_path
+    from rig.comm.rignames import rig_names, run_dbc
     from rig.comm.roles import load_checked
     from rig.run.folder import RunFolder
     from rig.run.plant_process import RerunOptions, run_plant_process
     from rig.run.validate import check_output_dir, check_run
 
-    if args.fmu is not None or args.map is not None:
+    if args.fmu is not None:
         return run_fmu(args)
-    # every input checked before the bus is opened or a file written (docs/validation.md)
+    # every input checked before the bus is opened or a file written (docs/validation.md);
+    # the built-in plant's frames are named by --map (default dbc/canrig.toml)
     check_number(args.wait_ecu, "--wait-ecu")
     parse_spec(args.bus)
+    names = rig_names(args.map)
+    dbc = run_dbc(args.map, args.dbc)
     spec = plant_spec(args)
     source = args.spec or args.scenario_json
     where = f"scenario {source}: duration" if source else duration_origin(args)
-    check_run(spec.scenario, load_checked(args.dbc), dbc_path(args.dbc), duration_option=where)
+    check_run(spec.scenario, load_checked(dbc, names), dbc_path(dbc), duration_option=where,
+              names=names)  # fmt: skip
     if args.out is not None:
         check_output_dir(args.out)
     rerun = RerunOptions(
@@ -140,5 +145,6 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     out = RunFolder.at(args.out) if args.out is not None else None
     return run_plant_process(
-        spec, bus_spec=args.bus, dbc=args.dbc, out=out, rerun=rerun, wait_ecu_s=args.wait_ecu
-    )
+        spec, bus_spec=args.bus, dbc=dbc, out=out, rerun=rerun, wait_ecu_s=args.wait_ecu,
+        names=names,
+    )  # fmt: skip

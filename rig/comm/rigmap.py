@@ -346,7 +346,7 @@ def _handshake(
     if not h:
         return None
     w = c.w / "[handshake]"
-    keys_of(h, ("send", "state_signal", "answer"), w)
+    keys_of(h, ("send", "state_signal", "answer", "answer_state"), w)
     send = string(h, "send", w, required=True) or ""
     state = string(h, "state_signal", w, required=True) or ""
     answer = string(h, "answer", w, required=True) or ""
@@ -356,7 +356,10 @@ def _handshake(
     if not any(s.signal == state and s.ref == "state" for s in sent[send].signals):
         raise RigError(f'{w}: {send}.{state} must be bound to rig = "state" in [status.{send}]')
     c.message(answer, "ecu")
-    return Handshake(send, state, answer)
+    answer_state = string(h, "answer_state", w)
+    if answer_state is not None:
+        c.signal(answer, answer_state)
+    return Handshake(send, state, answer, answer_state)
 
 
 def _e2e(

@@ -88,6 +88,9 @@ class Handshake:
     send: str
     state_signal: str
     answer: str
+    #: the answer's state signal, for a plant that reads it (the built-in one: a refused
+    #: sensor frame, rig.comm.rignames); None: not named
+    answer_state: str | None = None
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from cantools.database.can import Message, Signal
 
 from rig.choices import CASES, CONTROLLERS, MODES, ROADS
 from rig.comm.codec import E2E_SIGNALS, Codec
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS, STATE_SIGNALS
+from rig.comm.rignames import RigNames, rig_names
 from rig.errors import RigError
 
 #: The plant compares TickEcho with the low 16 bits of its tick (rig/run/loop.py).
@@ -38,22 +38,32 @@ class FrameRole:
     every_tick: bool = False  # sent once per plant tick (cycle = dt), else every n ticks
 
 
-ROLES: tuple[FrameRole, ...] = (
-    FrameRole(SENSORS, "RIG", "the plant's measured state, every tick", (*STATE_SIGNALS, "Tick"),
-              every_tick=True),
-    FrameRole(ACTUATOR, "ECU", "the ECU's force commands, one per sensor frame",
-              ("TickEcho", "ForceFront", "ForceRear"), every_tick=True),
-    FrameRole(ECU_STATUS, "ECU", "the ECU's state and estimates",
-              ("Controller", "State", "SensorErrors", "Theta1Hat", "Theta2Hat",
-               "e1", "e2", "e3", "e4"),
-              {"Controller": CONTROLLERS,
-               "State": ("init", "run", "failsafe_stale", "failsafe_e2e", "failsafe_law")}),
-    FrameRole(RIG_STATUS, "RIG", "the plant's run state",
-              ("Road", "Case", "Mode", "State", "SimTime", "FailsafeEvents", "LateTicks",
-               "StaleActuator", "ActuatorErrors"),
-              {"Road": ROADS, "Case": CASES, "Mode": MODES,
-               "State": ("init", "run", "failsafe", "done")}),
-)  # fmt: skip
+#: The ECU's own diagnostics in its status frame (the device under test's knowledge).
+ECU_DIAGNOSTICS = ("Controller", "SensorErrors", "Theta1Hat", "Theta2Hat", "e1", "e2", "e3", "e4")
+
+
+def roles(n: RigNames) -> tuple[FrameRole, ...]:
+    """The four frames of the built-in rig under the names of one rig map (``n``)."""
+    st = n.status
+    return (
+        FrameRole(n.sensors, "RIG", "the plant's measured state, every tick", (*n.states, n.tick),
+                  every_tick=True),
+        FrameRole(n.actuator, "ECU", "the ECU's force commands, one per sensor frame",
+                  (n.echo, *n.forces), every_tick=True),
+        FrameRole(n.ecu_status, "ECU", "the ECU's state and estimates",
+                  (ECU_DIAGNOSTICS[0], n.ecu_state, *ECU_DIAGNOSTICS[1:]),
+                  {"Controller": CONTROLLERS,
+                   n.ecu_state: ("init", "run", "failsafe_stale", "failsafe_e2e", "failsafe_law")}),
+        FrameRole(n.rig_status, "RIG", "the plant's run state",
+                  tuple(st[k] for k in ("road", "case", "mode", "state", "time", "failsafe_events",
+                                        "late_ticks", "stale_ticks", "actuator_errors")),
+                  {st["road"]: ROADS, st["case"]: CASES, st["mode"]: MODES,
+                   st["state"]: ("init", "run", "failsafe", "done")}),
+    )  # fmt: skip
+
+
+#: The built-in rig's roles under the names of dbc/canrig.toml.
+ROLES: tuple[FrameRole, ...] = roles(rig_names())
 BY_NAME: dict[str, FrameRole] = {r.name: r for r in ROLES}
 
 
@@ -77,7 +87,9 @@ def _is_counter(sig: Signal) -> bool:
     return not sig.is_signed and not sig.is_float and sig.scale == 1 and sig.offset == 0
 
 
-def _frame_problems(codec: Codec, role: FrameRole, msg: Message) -> list[str]:
+def _frame_problems(
+    codec: Codec, role: FrameRole, msg: Message, ticks: tuple[str, str]
+) -> list[str]:
     out: list[str] = []
     where = f"frame {role.name} ({role.what})"
     if msg.is_extended_frame:
@@ -120,10 +132,9 @@ def _frame_problems(codec: Codec, role: FrameRole, msg: Message) -> list[str]:
                 f"{where}: signal {name} must carry its VAL_ values unscaled (factor 1, "
                 f"offset 0) within its [min|max]; fix {', '.join(outside) or 'its scaling'}"
             )
-    for name in ("Tick", "TickEcho"):
+    for name, need in ((ticks[0], 1), (ticks[1], TICK_ECHO_MAX)):
         if name in have and msg.get_signal_by_name(name) is not None:
             sig = msg.get_signal_by_name(name)
-            need = TICK_ECHO_MAX if name == "TickEcho" else 1
             lo, hi = signal_range(sig)
             if not _is_counter(sig) or lo > 0 or hi < need:
                 out.append(f"{where}: signal {name} counts ticks: make it unsigned, factor 1, "
@@ -131,18 +142,19 @@ def _frame_problems(codec: Codec, role: FrameRole, msg: Message) -> list[str]:
     return out
 
 
-def _cycle_problems(codec: Codec) -> list[str]:
-    tick_ms = codec[SENSORS].message.cycle_time
+def _cycle_problems(codec: Codec, rs: tuple[FrameRole, ...]) -> list[str]:
+    sensors = rs[0].name
+    tick_ms = codec[sensors].message.cycle_time
     if not tick_ms:
-        return [f"frame {SENSORS} has no GenMsgCycleTime: declare the plant tick in ms "
-                f'(BA_ "GenMsgCycleTime" BO_ {codec[SENSORS].frame_id} 1;)']  # fmt: skip
+        return [f"frame {sensors} has no GenMsgCycleTime: declare the plant tick in ms "
+                f'(BA_ "GenMsgCycleTime" BO_ {codec[sensors].frame_id} 1;)']  # fmt: skip
     out = []
-    for role in ROLES[1:]:
+    for role in rs[1:]:
         fc = codec[role.name]
         cycle = fc.message.cycle_time
         if role.every_tick:
             if cycle and cycle != tick_ms:
-                out.append(f"frame {role.name} answers every {SENSORS} frame ({tick_ms} ms) but "
+                out.append(f"frame {role.name} answers every {sensors} frame ({tick_ms} ms) but "
                            f"declares GenMsgCycleTime {cycle} ms; make it {tick_ms}")  # fmt: skip
             continue
         ratio = (cycle or 0) / tick_ms
@@ -155,21 +167,24 @@ def _cycle_problems(codec: Codec) -> list[str]:
     return out
 
 
-def dbc_problems(codec: Codec) -> list[str]:
-    """Everything the rig's roles need that ``codec``'s DBC lacks (empty when it is fine)."""
+def dbc_problems(codec: Codec, names: RigNames | None = None) -> list[str]:
+    """Everything the rig's roles (under ``names``, default the built-in map's) need that
+    ``codec``'s DBC lacks (empty when it is fine)."""
+    n = names if names is not None else rig_names()
+    rs = roles(n)
     out: list[str] = []
-    for role in ROLES:
+    for role in rs:
         if role.name not in codec.frames:
             out.append(f"no frame {role.name} ({role.what}, sent by {role.sender}); add it "
                        "(dbc/canrig.dbc has the rig's layout)")  # fmt: skip
     if out:
         return out
-    ids = [codec[r.name].frame_id for r in ROLES]
+    ids = [codec[r.name].frame_id for r in rs]
     if len(set(ids)) != len(ids):
-        out.append("the rig's frames " + ", ".join(r.name for r in ROLES) + " need distinct IDs")
-    for role in ROLES:
-        out += _frame_problems(codec, role, codec[role.name].message)
-    out += _cycle_problems(codec)
+        out.append("the rig's frames " + ", ".join(r.name for r in rs) + " need distinct IDs")
+    for role in rs:
+        out += _frame_problems(codec, role, codec[role.name].message, (n.tick, n.echo))
+    out += _cycle_problems(codec, rs)
     return out
 
 
@@ -179,9 +194,10 @@ def _raise(path: object, problems: list[str]) -> None:
         raise RigError(f"DBC file {path}: " + "; ".join(problems[:3]) + more)
 
 
-def load_checked(path: Path | str | None = None) -> Codec:
+def load_checked(path: Path | str | None = None, names: RigNames | None = None) -> Codec:
     """The codec of the DBC at ``path`` (``rig.comm.dbc.dbc_path`` rules), checked against
-    the rig's roles: RigError naming the file and what to fix when anything is missing."""
+    the rig's roles (``names``: a rig map's, default the built-in one): RigError naming the
+    file and what to fix when anything is missing."""
     from rig.comm.dbc import dbc_path, load_dbc
 
     p = dbc_path(path)
@@ -190,13 +206,13 @@ def load_checked(path: Path | str | None = None) -> Codec:
         codec = Codec(db)
     except RigError as exc:
         raise RigError(f"DBC file {p}: {exc}") from None
-    check_dbc(codec, p)
+    check_dbc(codec, p, names)
     return codec
 
 
-def check_dbc(codec: Codec, path: object = "(in memory)") -> None:
+def check_dbc(codec: Codec, path: object = "(in memory)", names: RigNames | None = None) -> None:
     """RigError naming ``path`` when ``codec``'s DBC does not fit the rig's roles."""
-    _raise(path, dbc_problems(codec))
+    _raise(path, dbc_problems(codec, names))
 
 
 def check_range(codec: Codec, frame: str, signals: tuple[str, ...], lo: float, hi: float,
@@ -214,12 +230,16 @@ def check_range(codec: Codec, frame: str, signals: tuple[str, ...], lo: float, h
             )
 
 
-def check_force_range(codec: Codec, u_max: float, path: object, what: str = "u_max") -> None:
+def check_force_range(
+    codec: Codec, u_max: float, path: object, what: str = "u_max", names: RigNames | None = None
+) -> None:
     """The ECU's commands reach ±u_max (N) without a silent clamp in the codec."""
-    check_range(codec, ACTUATOR, ("ForceFront", "ForceRear"), -u_max, u_max,
-                f"{what} = {u_max:g} N", path)  # fmt: skip
+    n = names if names is not None else rig_names()
+    check_range(codec, n.actuator, n.forces, -u_max, u_max, f"{what} = {u_max:g} N", path)
 
 
-def tick_capacity(codec: Codec) -> int:
-    """The last tick RIG_Sensors.Tick can carry (24 bits in dbc/canrig.dbc: 16777215)."""
-    return int(signal_range(codec[SENSORS].message.get_signal_by_name("Tick"))[1])
+def tick_capacity(codec: Codec, names: RigNames | None = None) -> int:
+    """The last tick the sensor frame's tick signal can carry (RIG_Sensors.Tick: 24 bits in
+    dbc/canrig.dbc, 16777215)."""
+    n = names if names is not None else rig_names()
+    return int(signal_range(codec[n.sensors].message.get_signal_by_name(n.tick))[1])

@@ -27,9 +27,9 @@ from ecu.controllers import barrier_error
 from ecu.law import KIND_CODES, N_DIAG, N_LAW, controller_kernel, params_array
 from rig.comm.codec import Codec
 from rig.comm.e2e import COUNTER_MODULUS
-from rig.comm.frames import ACTUATOR, SENSORS, STATE_SIGNALS
 from rig.comm.packed import LOST, OK, PackedFrame, check_counter, decode_frame, encode_frame
 from rig.comm.records import ECU_FIELDS, PLANT_FIELDS, EcuStatus, align_by_tick
+from rig.comm.rignames import RigNames, rig_names
 from rig.errors import RigError
 from rig.jit import jit
 from rig.model.actuators import ActuatorModel, actuator_step
@@ -291,10 +291,14 @@ def _frame(codec: Codec, name: str) -> tuple[_Frame, PackedFrame]:
     return frame, pf
 
 
-def hil_supported(codec: Codec) -> bool:
-    """Whether the compiled hil loop can pack the DBC's hot frames (little-endian, <= 62 bit)."""
+def hil_supported(codec: Codec, names: RigNames | None = None) -> bool:
+    """Whether the compiled hil loop can pack the DBC's hot frames (little-endian, <= 62 bit)
+    and echoes the tick's low 16 bits, as it does."""
+    n = names if names is not None else rig_names()
+    if n.echo_mask != 0xFFFF:
+        return False
     try:
-        for name in (SENSORS, ACTUATOR):
+        for name in (n.sensors, n.actuator):
             pf = PackedFrame(codec[name])
             if pf.args.counter_index < 0:
                 return False
@@ -304,20 +308,22 @@ def hil_supported(codec: Codec) -> bool:
 
 
 def simulate_hil_compiled(
-    scenario: Scenario, codec: Codec, params: ControllerParams
+    scenario: Scenario, codec: Codec, params: ControllerParams, names: RigNames | None = None
 ) -> tuple[Record, Record]:
-    """``rig sim --impl hil`` through ``hil_loop``: the records of PlantLoop + EcuCore."""
-    dbc_dt = codec.cycle_time_s(SENSORS)
+    """``rig sim --impl hil`` through ``hil_loop``: the records of PlantLoop + EcuCore (the
+    frames and signals named by ``names``, resolved here once; default the built-in map's)."""
+    nm = names if names is not None else rig_names()
+    dbc_dt = codec.cycle_time_s(nm.sensors)
     if abs(dbc_dt - scenario.dt) > 1e-12:
         raise RigError(
-            f"scenario dt {scenario.dt} s differs from the DBC's RIG_Sensors cycle time "
+            f"scenario dt {scenario.dt} s differs from the DBC's {nm.sensors} cycle time "
             f"{dbc_dt} s: the plant tick is the sensor frame period"
         )
     s = _setup(scenario, params)
-    sen, spf = _frame(codec, SENSORS)
-    act, apf = _frame(codec, ACTUATOR)
-    sen_idx = np.array([spf.index["Tick"], *(spf.index[n] for n in STATE_SIGNALS)])
-    act_idx = np.array([apf.index[n] for n in ("TickEcho", "ForceFront", "ForceRear")])
+    sen, spf = _frame(codec, nm.sensors)
+    act, apf = _frame(codec, nm.actuator)
+    sen_idx = np.array([spf.index[nm.tick], *(spf.index[n] for n in nm.states)])
+    act_idx = np.array([apf.index[n] for n in (nm.echo, *nm.forces)])
     n = scenario.n_ticks
     prec = np.zeros((len(PLANT_FIELDS), n))
     erec = np.zeros((len(ECU_FIELDS), n))
@@ -330,6 +336,6 @@ def simulate_hil_compiled(
     if why == ROAD_END:
         raise _stopped(scenario, s.road, done)
     if why == NAN_VALUE:
-        raise RigError(f"tick {done}: cannot encode a NaN value into {SENSORS} or {ACTUATOR}")
+        raise RigError(f"tick {done}: cannot encode a NaN value into {nm.sensors} or {nm.actuator}")
     ecu = align_by_tick(_columns(ECU_FIELDS, erec, rows), n, scenario.dt)
     return _columns(PLANT_FIELDS, prec, n), ecu

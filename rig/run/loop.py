@@ -23,8 +23,8 @@ from rig.choices import MODES
 from rig.comm.codec import Codec, E2EStatus
 from rig.comm.dbc import choice, choices
 from rig.comm.evidence import Evidence
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS, STATE_SIGNALS
 from rig.comm.records import PLANT_FIELDS, PlantRow, plant_row, record_from_rows
+from rig.comm.rignames import RigNames, check_names, rig_names
 from rig.errors import RigError
 from rig.model.actuators import ActuatorModel
 from rig.model.plant import Plant
@@ -146,15 +146,19 @@ class PlantLoop:
         timeout_ticks: int = DEFAULT_TIMEOUT_TICKS,
         faults: tuple[Fault, ...] = (),
         wire: WireSpec | None = None,
+        names: RigNames | None = None,
     ) -> None:
+        #: the rig map's frame/signal names (rig.comm.rignames), resolved once, here
+        self.names = n = names if names is not None else rig_names()
+        check_names(n, codec)
         if mode not in MODES:
             raise RigError(f"mode {mode!r} is not valid: use lockstep or realtime")
         if timeout_ticks < 1:
             raise RigError(f"timeout_ticks must be >= 1, got {timeout_ticks}")
-        dbc_dt = codec.cycle_time_s(SENSORS)
+        dbc_dt = codec.cycle_time_s(n.sensors)
         if abs(dbc_dt - scenario.dt) > 1e-12:
             raise RigError(
-                f"scenario dt {scenario.dt} s differs from the DBC's RIG_Sensors cycle time "
+                f"scenario dt {scenario.dt} s differs from the DBC's {n.sensors} cycle time "
                 f"{dbc_dt} s: the plant tick is the sensor frame period"
             )
         self.scenario = scenario
@@ -174,18 +178,21 @@ class PlantLoop:
             scenario.initial_state(),
         )  # fmt: skip
         self.actuator = ActuatorModel(scenario.actuator, scenario.dt, scenario.delay_ticks)
-        self._sensors = codec[SENSORS]
-        self._actuator_rx = codec[ACTUATOR]
-        self._status = codec[RIG_STATUS]
-        self._ecu_status = codec[ECU_STATUS]
-        self._ecu_refused = choice(self._ecu_status.message, "State", "failsafe_e2e")
-        self.status_every = max(1, round(codec.cycle_time_s(RIG_STATUS) / self.dt))
+        self._sensors = codec[n.sensors]
+        self._actuator_rx = codec[n.actuator]
+        self._status = codec[n.rig_status]
+        self._ecu_status = codec[n.ecu_status]
+        self._state_signals, self._tick_signal = n.states, n.tick
+        self._echo, self._echo_mask, (self._force_f, self._force_r) = n.echo, n.echo_mask, n.forces
+        self._ecu_state = n.ecu_state
+        self._ecu_refused = choice(self._ecu_status.message, n.ecu_state, "failsafe_e2e")
+        self.status_every = max(1, round(codec.cycle_time_s(n.rig_status) / self.dt))
         self.health = HealthCounters()
         #: Every anomaly the plant saw, counted with its first tick (rig.comm.evidence).
         self.evidence = Evidence()
         #: Frames the plant put on the bus, by name (the capture checks nobody else sent any).
-        self.sent: dict[str, int] = {SENSORS: 0, RIG_STATUS: 0}
-        self._own_ids = {codec[SENSORS].frame_id: SENSORS, codec[RIG_STATUS].frame_id: RIG_STATUS}
+        self.sent: dict[str, int] = {n.sensors: 0, n.rig_status: 0}
+        self._own_ids = {self._sensors.frame_id: n.sensors, self._status.frame_id: n.rig_status}
         self._clamps_seen = 0
         self.command = (0.0, 0.0)  # latest valid actuator command (N), held between frames
         self.failsafe = False
@@ -194,14 +201,15 @@ class PlantLoop:
         self.events: list[tuple[int, str, str]] = []
         self._failsafe = FailsafeTimer(timeout_ticks, self.health, self.evidence, self.events)
         # enum values from the DBC's VAL_ tables of RIG_Status
-        status = self._status.message
-        self._road_code = choice(status, "Road", scenario.road)
-        self._case_code = choice(status, "Case", scenario.case)
-        self._mode_code = choice(status, "Mode", mode)
-        #: RIG_Status.State values: init, run, failsafe, done
-        self.states = choices(status, "State")
+        status, st = self._status.message, n.status
+        self._road_code = choice(status, st["road"], scenario.road)
+        self._case_code = choice(status, st["case"], scenario.case)
+        self._mode_code = choice(status, st["mode"], mode)
+        #: the status frame's state values (RIG_Status.State): init, run, failsafe, done
+        self.states = choices(status, st["state"])
+        self._status_names = tuple(st.values())  # in rig.comm.rignames.STATUS_SOURCES order
         self.link = TimedLink.of(wire, codec.db, self.dt, self.evidence, faults)  # None: ideal
-        self._ecu_ids = {codec[ACTUATOR].frame_id, codec[ECU_STATUS].frame_id}
+        self._ecu_ids = {codec[n.actuator].frame_id, codec[n.ecu_status].frame_id}
         self._wire_offered = False  # an actuator frame went to the link in this tick
 
     # ------------------------------------------------------------------ frames
@@ -213,9 +221,9 @@ class PlantLoop:
         if self._held:
             self._release_held(k)
         x = self.plant.state
-        values = dict(zip(STATE_SIGNALS, x, strict=True))
-        values["Tick"] = k
-        fault = self._fault(SENSORS, k)
+        values = dict(zip(self._state_signals, x, strict=True))
+        values[self._tick_signal] = k
+        fault = self._fault(self.names.sensors, k)
         if fault is not None and fault.kind == "stuck":
             self._sensors.tx_counter = self._sensors.tx_counter - 1  # the same counter again
         sensors = self._sensors.message_for(values)
@@ -231,7 +239,7 @@ class PlantLoop:
             state = self.states["failsafe" if self.failsafe else "run"]
             out.append(self.status_message(k, state))
         if expect_answer:
-            self.sent[SENSORS] += 1
+            self.sent[self.names.sensors] += 1
         if self.link is not None:
             self.link.plant_frames(k, out)
         return TickPlan(out, expect_answer)
@@ -247,7 +255,7 @@ class PlantLoop:
         """A sensor value beyond its DBC range was clamped: the ECU got a wrong measurement."""
         ev = self.evidence
         for signal, n in self._sensors.clamps.items():
-            kind = f"clamp:{SENSORS}.{signal}"
+            kind = f"clamp:{self.names.sensors}.{signal}"
             if n > ev.count(kind):
                 ev.add(kind, k, n - ev.count(kind))
 
@@ -290,20 +298,12 @@ class PlantLoop:
     def status_message(self, k: int, state: int) -> can.Message:
         """RIG_Status of tick k (counted as sent: every caller puts it on the bus)."""
         h = self.health
-        self.sent[RIG_STATUS] += 1
-        return self._status.message_for(
-            {
-                "Road": self._road_code,
-                "Case": self._case_code,
-                "Mode": self._mode_code,
-                "State": state,
-                "SimTime": k * self.dt,
-                "FailsafeEvents": h.failsafe_events,
-                "LateTicks": h.late_ticks,
-                "StaleActuator": h.stale_ticks,
-                "ActuatorErrors": h.actuator_errors,
-            }
-        )
+        self.sent[self.names.rig_status] += 1
+        values = (
+            self._road_code, self._case_code, self._mode_code, state, k * self.dt,
+            h.failsafe_events, h.late_ticks, h.stale_ticks, h.actuator_errors,
+        )  # fmt: skip
+        return self._status.message_for(dict(zip(self._status_names, values, strict=True)))
 
     def end_messages(self) -> list[can.Message]:
         """Sent once after the last tick: RIG_Status with State = done (the ECU may stop)."""
@@ -325,7 +325,7 @@ class PlantLoop:
         self._wire_offered = True
         if self.link.deliver(k, lambda late: self._receive(late, k), msg):
             return self._receive(msg, k)
-        self.evidence.add(f"wire:late:{ACTUATOR}", k)
+        self.evidence.add(f"wire:late:{self.names.actuator}", k)
         return Offer.LATE_ON_WIRE
 
     def _receive(self, msg: can.Message, k: int) -> Offer:
@@ -338,7 +338,7 @@ class PlantLoop:
                 # a frame with one of the plant's own IDs: another node sends as the plant
                 self.evidence.add(f"foreign:{own}", k)
             return Offer.IGNORED
-        fault = self._fault(ACTUATOR, k)
+        fault = self._fault(self.names.actuator, k)
         kind = fault.kind if fault is not None else None
         if kind == "drop":
             return Offer.DROPPED
@@ -355,12 +355,12 @@ class PlantLoop:
         rx = self._actuator_rx
         status, values = rx.decode(msg.data)
         if status is not E2EStatus.OK:
-            self.evidence.add(f"e2e:{ACTUATOR}:{status.name}", k)
+            self.evidence.add(f"e2e:{self.names.actuator}:{status.name}", k)
         if not status.accepted:
             self.health.actuator_errors += 1
             return Offer.INVALID
-        self.command = (values["ForceFront"], values["ForceRear"])
-        if int(values["TickEcho"]) == k & 0xFFFF:
+        self.command = (values[self._force_f], values[self._force_r])
+        if int(values[self._echo]) == k & self._echo_mask:
             return Offer.FRESH
         self.health.late_answers += 1
         self.evidence.add("late_answer", k)
@@ -370,8 +370,8 @@ class PlantLoop:
         """ECU_Status: the ECU says at once when it rejected a sensor frame (no answer comes)."""
         status, values = self._ecu_status.decode(msg.data)
         if status is not E2EStatus.OK:
-            self.evidence.add(f"e2e:{ECU_STATUS}:{status.name}", k)
-        if status.accepted and int(values["State"]) == self._ecu_refused:
+            self.evidence.add(f"e2e:{self.names.ecu_status}:{status.name}", k)
+        if status.accepted and int(values[self._ecu_state]) == self._ecu_refused:
             if self._refusals_expected:  # the ECU refused an extra frame the plant injected
                 self._refusals_expected -= 1
                 return Offer.IGNORED

@@ -14,9 +14,9 @@ import can
 
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS
 from rig.comm.recordfile import CHUNK_S, RecordWriter
 from rig.comm.records import PLANT_FIELDS
+from rig.comm.rignames import RigNames
 from rig.process import StopFlag, lock_memory_if_asked
 from rig.run.folder import RunFolder
 from rig.run.loop import PlantLoop
@@ -87,8 +87,10 @@ def run_plant_process(
     out: RunFolder | None,
     rerun: RerunOptions,
     wait_ecu_s: float,
+    names: RigNames | None = None,
 ) -> int:
-    """Run the plant on ``bus_spec``; returns the process exit status."""
+    """Run the plant on ``bus_spec`` (frames named by ``names``: a rig map's, default the
+    built-in one); returns the process exit status."""
     from rig.bus.spec import open_bus
 
     scenario = spec.scenario
@@ -97,7 +99,7 @@ def run_plant_process(
     check_wire(wire, spec.faults, spec.mode)
     loop = PlantLoop(
         scenario, codec, mode=spec.mode, timeout_ticks=spec.timeout_ticks, faults=spec.faults,
-        wire=wire,
+        wire=wire, names=names,
     )  # fmt: skip
     stop = StopFlag()
     memory = lock_memory_if_asked()
@@ -124,7 +126,8 @@ def run_plant_process(
 
     # what the plant consumes, and its own IDs: a frame of those from elsewhere is a second
     # sender; nothing else reaches its receive queue (a flood of other IDs cannot fill it)
-    ids = [codec[name].frame_id for name in (ACTUATOR, ECU_STATUS, SENSORS, RIG_STATUS)]
+    n = loop.names
+    ids = [codec[name].frame_id for name in (n.actuator, n.ecu_status, n.sensors, n.rig_status)]
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
     bus = open_bus(bus_spec, fd=True, can_filters=filters)
     print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "

@@ -19,7 +19,6 @@ import can
 import numpy as np
 
 from rig.comm.codec import E2EStatus
-from rig.comm.frames import ECU_STATUS
 from rig.errors import RigError
 from rig.run.loop import Offer, PlantLoop
 from rig.run.spec import REALTIME_ANSWER_BUDGET  # the actuation deadline, one place
@@ -126,7 +125,7 @@ def wait_until(deadline: float) -> float:
 
 def handshake(loop: PlantLoop, bus: can.BusABC, timeout_s: float) -> None:
     """Send RIG_Status(init) until an ECU answers with a valid ECU_Status (or time out)."""
-    ecu_status = loop.codec[ECU_STATUS]
+    ecu_status = loop.codec[loop.names.ecu_status]
     deadline = time.monotonic() + timeout_s
     while True:
         bus.send(loop.status_message(0, loop.states["init"]))

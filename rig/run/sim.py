@@ -25,7 +25,6 @@ from ecu.controllers import Controller, Measurement, law, make_controller
 from ecu.core import EcuCore
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
-from rig.comm.frames import ACTUATOR, SENSORS
 from rig.comm.records import (
     ECU_FIELDS,
     PLANT_FIELDS,
@@ -37,6 +36,7 @@ from rig.comm.records import (
     plant_row,
     record_from_rows,
 )
+from rig.comm.rignames import RigNames, rig_names
 from rig.errors import RigError
 from rig.model.actuators import ActuatorModel
 from rig.model.plant import Accelerations, Derived, Plant, make_accelerations
@@ -193,15 +193,12 @@ def _continuous_records(
     return record_from_rows(PLANT_FIELDS, prow), record_from_rows(ECU_FIELDS, erow)
 
 
-def make_ecu_core(scenario: Scenario, codec: Codec) -> EcuCore:
+def make_ecu_core(scenario: Scenario, codec: Codec, names: RigNames | None = None) -> EcuCore:
     """The ECU of a scenario, as ``ecu run`` builds it from its command line."""
-    ctrl = make_controller(
-        scenario.controller,
-        scenario.case,
-        controller_params(scenario),
-        codec.cycle_time_s(SENSORS),
-    )
-    return EcuCore(ctrl, scenario.controller, codec)
+    n = names if names is not None else rig_names()
+    dt = codec.cycle_time_s(n.sensors)
+    ctrl = make_controller(scenario.controller, scenario.case, controller_params(scenario), dt)
+    return EcuCore(ctrl, scenario.controller, codec, n)
 
 
 @dataclass(frozen=True)
@@ -230,6 +227,7 @@ def simulate_offline_hil(
     dbc: StringPathLike | Database | None = None,
     loss: FrameLoss | None = None,
     wire: WireSpec | None = None,
+    names: RigNames | None = None,
 ) -> tuple[Record, Record]:
     """``--impl hil``: plant loop and ECU core through the real DBC codec, in one process;
     with ``faults`` as a lockstep run over a bus injects them. ``dbc`` overrides the matrix (a
@@ -239,16 +237,18 @@ def simulate_offline_hil(
 
     Compiled (rig.run.fastsim) when there is no fault or loss, the wire is ideal and the DBC's
     hot frames fit the compiled codec (little-endian signals, the usual case), else frame by
-    frame through ``run_offline_hil``; the records are the same (tests/test_fastsim.py)."""
+    frame through ``run_offline_hil``; the records are the same (tests/test_fastsim.py).
+    ``names``: a rig map's frame and signal names (default the built-in map's)."""
     db = dbc if isinstance(dbc, Database) else load_dbc(dbc)
     codec = Codec(db)
     wire = _offline_wire(wire, faults)
     plain = not faults and loss is None and timeout_ticks == DEFAULT_TIMEOUT_TICKS
-    if plain and wire is None and hil_supported(codec):
-        return simulate_hil_compiled(scenario, codec, controller_params(scenario))
+    if plain and wire is None and hil_supported(codec, names):
+        return simulate_hil_compiled(scenario, codec, controller_params(scenario), names)
     plant, ecu, _ = run_offline_hil(
-        scenario, faults=faults, timeout_ticks=timeout_ticks, db=db, loss=loss, wire=wire
-    )
+        scenario, faults=faults, timeout_ticks=timeout_ticks, db=db, loss=loss, wire=wire,
+        names=names,
+    )  # fmt: skip
     return plant, ecu
 
 
@@ -285,14 +285,18 @@ def run_offline_hil(
     db: Database | None = None,
     loss: FrameLoss | None = None,
     wire: WireSpec | None = None,
+    names: RigNames | None = None,
 ) -> tuple[Record, Record, PlantLoop]:
     """``--impl hil`` frame by frame, as a lockstep run over a bus, on ``wire``; also returns
     the loop (its counters and the timed wire's report)."""
     db = db if db is not None else load_dbc()
     wire = _offline_wire(wire, faults)
-    loop = PlantLoop(scenario, Codec(db), faults=faults, timeout_ticks=timeout_ticks, wire=wire)
-    ecu = make_ecu_core(scenario, Codec(db))
-    sensors_id, actuator_id = loop.codec[SENSORS].frame_id, loop.codec[ACTUATOR].frame_id
+    loop = PlantLoop(
+        scenario, Codec(db), faults=faults, timeout_ticks=timeout_ticks, wire=wire, names=names
+    )
+    ecu = make_ecu_core(scenario, Codec(db), loop.names)
+    n = loop.names
+    sensors_id, actuator_id = loop.codec[n.sensors].frame_id, loop.codec[n.actuator].frame_id
     p_s, p_a = (loss.sensors, loss.actuator) if loss else (0.0, 0.0)
     draw = random.Random(loss.seed if loss else 0).random
     for k in range(loop.n_ticks):

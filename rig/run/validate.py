@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 from rig.comm.codec import Codec
-from rig.comm.frames import RIG_STATUS, SENSORS, STATE_SIGNALS
+from rig.comm.rignames import HALF_CAR_STATES, RigNames, rig_names
 from rig.comm.roles import check_force_range, check_range, signal_range, tick_capacity
 from rig.errors import RigError
 from rig.model.scenario import Scenario
@@ -35,39 +35,48 @@ def _road_peak(s: Scenario) -> float:
 
 
 def check_run(
-    s: Scenario, codec: Codec, path: object, *, duration_option: str = "duration"
+    s: Scenario,
+    codec: Codec,
+    path: object,
+    *,
+    duration_option: str = "duration",
+    names: RigNames | None = None,
 ) -> None:
-    """RigError (one line) when the DBC at ``path`` cannot carry the scenario ``s``."""
-    dbc_dt = codec.cycle_time_s(SENSORS)
+    """RigError (one line) when the DBC at ``path`` cannot carry the scenario ``s`` (its
+    frames and signals named by ``names``, default the built-in rig map's)."""
+    n = names if names is not None else rig_names()
+    sensors, state_signal = n.sensors, dict(zip(HALF_CAR_STATES, n.states, strict=True))
+    dbc_dt = codec.cycle_time_s(sensors)
     if abs(dbc_dt - s.dt) > 1e-12:
         raise RigError(
-            f"DBC file {path}: {SENSORS} has GenMsgCycleTime {dbc_dt * 1e3:g} ms but the "
+            f"DBC file {path}: {sensors} has GenMsgCycleTime {dbc_dt * 1e3:g} ms but the "
             f"scenario's dt is {s.dt * 1e3:g} ms: the plant tick is the sensor frame period; "
             "make them equal"
         )
-    last = tick_capacity(codec)
+    last = tick_capacity(codec, n)
     if s.n_ticks - 1 > last:
         raise RigError(
             f"{duration_option} {s.duration:g} s is {s.duration / s.dt:.6g} ticks of {s.dt:g} s, "
-            f"but {SENSORS}.Tick in DBC file {path} counts ticks 0..{last} only "
+            f"but {sensors}.{n.tick} in DBC file {path} counts ticks 0..{last} only "
             f"({(last + 1) * s.dt:.10g} s); give a duration of at most {(last + 1) * s.dt:.10g} s"
         )
-    _, sim_hi = signal_range(codec[RIG_STATUS].message.get_signal_by_name("SimTime"))
+    status, sim_time = n.rig_status, n.status["time"]
+    _, sim_hi = signal_range(codec[status].message.get_signal_by_name(sim_time))
     if s.n_ticks * s.dt > sim_hi:
         raise RigError(
-            f"{duration_option} {s.duration:g} s is beyond {RIG_STATUS}.SimTime in DBC file "
-            f"{path} (at most {sim_hi:g} s); shorten the run or widen SimTime"
+            f"{duration_option} {s.duration:g} s is beyond {status}.{sim_time} in DBC file "
+            f"{path} (at most {sim_hi:g} s); shorten the run or widen {sim_time}"
         )
     travel = s.limits.travel
-    check_range(codec, SENSORS, DISPLACEMENTS, -travel, travel,
+    check_range(codec, sensors, tuple(state_signal[v] for v in DISPLACEMENTS), -travel, travel,
                 f"limits.travel = {travel:g} m", path)  # fmt: skip
     peak = _road_peak(s)
-    check_range(codec, SENSORS, ("zuf", "zur"), -peak, peak,
+    check_range(codec, sensors, (state_signal["zuf"], state_signal["zur"]), -peak, peak,
                 f"the {s.road} road (peak {peak:g} m, the wheels follow it)", path)  # fmt: skip
-    for name, value in zip(STATE_SIGNALS, s.initial_state(), strict=True):
-        check_range(codec, SENSORS, (name,), value, value,
+    for name, value in zip(n.states, s.initial_state(), strict=True):
+        check_range(codec, sensors, (name,), value, value,
                     f"the initial state of case {s.case} ({name} = {value:g})", path)  # fmt: skip
-    check_force_range(codec, s.actuator.u_max, path, "actuator.u_max")
+    check_force_range(codec, s.actuator.u_max, path, "actuator.u_max", n)
 
 
 def check_output_dir(path: Path, option: str = "--out") -> None:
