@@ -5,6 +5,7 @@ a DBC that does not fit its map is refused in one line before anything runs."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -147,3 +148,29 @@ def test_a_map_that_does_not_bind_a_half_car_state_is_one_line(renamed: Path) ->
         rig_names(bad)
     msg = str(info.value)
     assert "\n" not in msg and str(bad) in msg and "'zc_dot'" in msg
+
+
+def test_rig_launch_with_the_renamed_map_runs_the_rig_bit_for_bit(
+    renamed: Path, canrig_bus: str, canrig_workdir: Path
+) -> None:
+    """``rig launch --map`` (no --fmu): the plant and ECU processes over the bus in lockstep
+    name every frame by the renamed map and reproduce the built-in offline records."""
+    from rig.run.folder import RunFolder
+
+    out = canrig_workdir / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", "launch", "--map", str(renamed), "--bus",
+         canrig_bus, "--road", "bump", "--case", "II", "--controller", "qlf", "--duration",
+         "0.5", "--out", str(out), "--no-rerun", "--quiet", "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr + p.stdout
+    run = RunFolder.at(out)
+    sc = Scenario(road="bump", case="II", controller="qlf", impl="hil", duration=0.5)
+    plant, ecu = simulate_offline_hil(sc)
+    got_plant = run.load_plant_record()
+    same(plant, {k: got_plant[k] for k in plant})
+    got_ecu = run.load_ecu_record(int(got_plant["t"].size), sc.dt)
+    same(ecu, {k: got_ecu[k] for k in ecu})
+    bus = json.loads(p.stdout)["bus"]
+    assert bus["frames_by_name"]["PlantOut"] == 500 and "RIG_Sensors" not in bus["frames_by_name"]

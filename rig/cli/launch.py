@@ -172,7 +172,7 @@ def run_fmu(args: argparse.Namespace) -> int:
     """``rig launch --fmu F --map M``: your plant, your DBC, your ECU (docs/fmu.md)."""
     from rig.run.fmu_launch import FmuLaunch, format_fmu_run, launch_fmu
 
-    if args.fmu is None or args.map is None:
+    if args.map is None:
         raise RigError("--fmu and --map go together: give the FMU and the rig map binding it")
     if args.all or args.matrix:
         raise RigError(
@@ -200,6 +200,7 @@ def _validated(args: argparse.Namespace) -> tuple[list[Scenario], Path]:
     options, the scenario(s), the DBC against the rig's roles and the run folder."""
     from rig.bus.spec import parse_spec
     from rig.comm.dbc import dbc_path
+    from rig.comm.rignames import rig_names, run_dbc
     from rig.comm.roles import load_checked
     from rig.run.faults import parse_faults
     from rig.run.launcher import pin_cpu
@@ -223,9 +224,11 @@ def _validated(args: argparse.Namespace) -> tuple[list[Scenario], Path]:
         origins = [origin] * len(scenarios)
     else:
         scenarios, origins = [base], [origin]
-    codec = load_checked(args.dbc)
+    names = rig_names(args.map)  # --map without --fmu: the built-in plant under its names
+    dbc = run_dbc(args.map, args.dbc)
+    codec = load_checked(dbc, names)
     for sc, where in zip(scenarios, origins, strict=True):
-        check_run(sc, codec, dbc_path(args.dbc), duration_option=where)
+        check_run(sc, codec, dbc_path(dbc), duration_option=where, names=names)
     matrix = bool(args.all or args.matrix)
     folder = args.out or _default_folder("matrix" if matrix else _name(base))
     check_output_dir(folder)
@@ -247,11 +250,11 @@ def run(args: argparse.Namespace) -> int:
     from rig.run.health import EXIT_CODES
     from rig.run.launcher import LaunchOptions, launch
 
-    if args.fmu is not None or args.map is not None:
+    if args.fmu is not None:
         return run_fmu(args)
     scenarios, folder = _validated(args)
     opts = LaunchOptions(
-        bus=args.bus, mode=args.mode, dbc=args.dbc,
+        bus=args.bus, mode=args.mode, dbc=args.dbc, map=args.map,
         timeout_ticks=args.timeout_ticks or DEFAULT_TIMEOUT_TICKS,
         capture=not args.no_capture, progress=not args.quiet,
         faults=parse_faults(args.fault), force=args.force, rt_priority=_rt_priority(args),

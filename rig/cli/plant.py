@@ -60,7 +60,9 @@ def add_fmu_arguments(p: argparse.ArgumentParser) -> None:
     """Your own plant: an FMU behind a rig map (docs/fmu.md); ``rig launch`` takes them too."""
     g = p.add_argument_group("FMU plant (docs/fmu.md)")
     g.add_argument("--fmu", type=Path, default=None, help="run this FMU as the plant")
-    g.add_argument("--map", type=Path, default=None, help="rig map TOML binding DBC and FMU")
+    g.add_argument("--map", type=Path, default=None,
+                   help="rig map TOML: names the built-in rig's frames (default "
+                   "dbc/canrig.toml); with --fmu, binds DBC and FMU")  # fmt: skip
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="FMU start value or parameter (overrides the map's [start])")  # fmt: skip
 
@@ -95,7 +97,7 @@ def run_fmu(args: argparse.Namespace) -> int:
     from rig.run.fmu_plant import run as run_fmu_plant
 
     if args.map is None:
-        raise RigError("--fmu needs --map: give the rig map binding the FMU to the DBC")
+        raise RigError("--fmu and --map go together: give the FMU and the rig map binding it")
     scenario = load_scenario(args)
     return run_fmu_plant(FmuRun(
         fmu=args.fmu, map=args.map, bus=args.bus, mode=args.mode, dbc=args.dbc,

@@ -30,8 +30,10 @@ def assemble(
     signum: int,
     launcher_died: bool = False,
     injected: list[str] | None = None,
+    sensors_name: str | None = None,
 ) -> dict[str, Any]:
-    """The summary of ``run`` (its ``health`` included); ``destination`` is where it will live."""
+    """The summary of ``run`` (its ``health`` included); ``destination`` is where it will live.
+    ``sensors_name``: the per-tick sensor frame (a rig map's; default the built-in one)."""
     spec = PlantSpec.load(run.spec)
     scenario = spec.scenario
     plant_rec = run.load_plant_record()
@@ -43,7 +45,8 @@ def assemble(
     timing["ecu"] = ecu_report
     bus: dict[str, Any] | None = None
     if run.capture.is_file():
-        bus = bus_section(read_capture(run.capture), bus_spec, db)
+        kw = {"sensors_name": sensors_name} if sensors_name else {}
+        bus = bus_section(read_capture(run.capture), bus_spec, db, **kw)
         bus["capture"] = run.capture.name
     summary = make_summary("hil", scenario, plant_rec, ecu_rec, timing=timing, bus=bus)
     summary["run"] = {"folder": str(destination), "mode": spec.mode, "bus": bus_spec}

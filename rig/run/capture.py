@@ -190,11 +190,15 @@ def bus_section(
     }
 
 
-def log_cycle_times(rec: Any, frames: list[can.Message], dt: float, db_path: Path) -> None:
-    """Mean wall-clock period of every frame ID per 100 ms of simulated time (bus panel)."""
+def log_cycle_times(
+    rec: Any, frames: list[can.Message], dt: float, db_path: Path,
+    sensors_tick: tuple[str, str] = (SENSORS, "Tick"),
+) -> None:  # fmt: skip
+    """Mean wall-clock period of every frame ID per 100 ms of simulated time (bus panel);
+    simulated time from ``sensors_tick``, the sensor frame and its tick signal."""
     db = load_dbc(db_path)
     names = {m.frame_id: m.name for m in db.messages}
-    sensors = db.get_message_by_name(SENSORS)
+    sensors = db.get_message_by_name(sensors_tick[0])
     tick = 0
     last_seen: dict[int, float] = {}
     periods: dict[str, list[float]] = {}
@@ -202,7 +206,7 @@ def log_cycle_times(rec: Any, frames: list[can.Message], dt: float, db_path: Pat
     next_flush = window
     for msg in frames:
         if msg.arbitration_id == sensors.frame_id and len(msg.data) == sensors.length:
-            tick = int(sensors.decode(bytes(msg.data), decode_choices=False)["Tick"])  # type: ignore[call-overload, arg-type]
+            tick = int(sensors.decode(bytes(msg.data), decode_choices=False)[sensors_tick[1]])  # type: ignore[call-overload, arg-type]
         prev = last_seen.get(msg.arbitration_id)
         last_seen[msg.arbitration_id] = msg.timestamp
         if prev is not None:

@@ -1,7 +1,8 @@
 """``rig launch --fmu MODEL.fmu --map MAP.toml``: bus, FMU plant and your ECU, one run folder.
 
-The same processes and folder as the built-in launch (rig.run.launcher: bus server, capture,
-CPU pinning, progress), with the rig map deciding which frames are the plant's: the ECU
+The same launch sequence as the built-in plant's (rig.run.processes: bus check, capture,
+processes pinned and watched, progress, grace and clean-up; rig.run.launcher: the bus and the
+CPU), with the rig map deciding which frames are the plant's: the ECU
 is the map's ``[ecu] command`` (or ``--ecu``), started with ``{python}``, ``{bus}``, ``{dbc}``,
 ``{out}``, ``{controller}``, ``{case}``, ``{split}`` filled in; ``--ecu none`` starts no
 ECU (a real one on a real adapter answers; docs/fmu.md). The summary has the built-in
@@ -13,15 +14,12 @@ from __future__ import annotations
 import json
 import os
 import shlex
-import signal
 import subprocess
 import sys
-import threading
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import rig
 from rig.comm.recordfile import read_record
@@ -32,7 +30,8 @@ from rig.model.scenario import Scenario
 from rig.run.capture import BusCapture, bus_section, read_capture
 from rig.run.fmu_plant import FmuRun, prepare
 from rig.run.folder import RunFolder
-from rig.run.launcher import EXIT_GRACE_S, RunResult, _pin, _refuse_busy_bus, pin_cpu, resolve_bus
+from rig.run.launcher import RunResult, _pin, pin_cpu, resolve_bus
+from rig.run.processes import LaunchSequence
 from rig.run.progress import Progress
 from rig.run.spec import PlantSpec
 from rig.run.summary import SCHEMA, write_summary
@@ -101,7 +100,6 @@ def launch_fmu(opts: FmuLaunch, folder: Path) -> RunResult:
     if server is not None:
         _pin(server.pid, cpu)
     spec_file = PlantSpec(opts.scenario.replace(impl="hil")).save(RunFolder(folder).spec)
-    sensors = rigmap.tick.message
     capture = (BusCapture(spec, rigmap.dbc, RunFolder(folder).capture,
                           status=_time_status(rigmap)) if opts.capture else None)  # fmt: skip
     plant_cmd = [
@@ -119,67 +117,13 @@ def launch_fmu(opts: FmuLaunch, folder: Path) -> RunResult:
     if ecu is not None:
         cmds = {"ecu": ecu, **cmds}
     env = dict(os.environ, CANRIG_DBC=str(rigmap.dbc), PYTHONUNBUFFERED="1")
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    logs: list[IO[bytes]] = []
-    interrupted = {"sig": 0}
-    old = {}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        interrupted["sig"] = signum
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
-            old[s] = signal.signal(s, on_signal)
-    progress = Progress(opts.scenario.duration, opts.progress)
-    try:
-        _refuse_busy_bus(capture.bus if capture else None, spec, rigmap.dbc, sensors)
-        if capture is not None:
-            capture.start()
-        for name, cmd in cmds.items():
-            log = open(folder / f"{name}.log", "wb")
-            logs.append(log)
-            try:
-                procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
-                                               stderr=subprocess.STDOUT, env=env)  # fmt: skip
-            except OSError as exc:
-                raise RigError(f"cannot start the {name} ({shlex.join(cmd)}): {exc}") from None
-            _pin(procs[name].pid, cpu)
-        plant = procs["plant"]
-        while plant.poll() is None:
-            progress.show(capture.sim_time if capture else 0.0, rigmap.name)
-            time.sleep(0.1)
-        progress.done()
-        if "ecu" in procs:
-            _stop(procs["ecu"])
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-        for log_file in logs:
-            log_file.close()
-        if capture is not None:
-            capture.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
-        if server is not None:
-            server.stop()
-    return _finish(opts, rigmap, folder, procs, str(spec) if capture else None, interrupted["sig"])
-
-
-def _stop(ecu: subprocess.Popen[bytes]) -> None:
-    try:
-        ecu.wait(EXIT_GRACE_S)
-    except subprocess.TimeoutExpired:
-        ecu.send_signal(signal.SIGTERM)
-        try:
-            ecu.wait(EXIT_GRACE_S)
-        except subprocess.TimeoutExpired:
-            ecu.kill()
-            ecu.wait()
+    seq = LaunchSequence(
+        list(cmds.items()), lambda name: folder / f"{name}.log", env, spec, rigmap.dbc,
+        rigmap.tick.message, Progress(opts.scenario.duration, opts.progress), rigmap.name,
+        capture=capture, server=server, cpu=cpu,
+    )  # fmt: skip
+    seq.run()
+    return _finish(opts, rigmap, folder, seq.procs, str(spec) if capture else None, seq.signum)
 
 
 def _finish(

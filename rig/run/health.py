@@ -14,7 +14,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from rig.comm.evidence import Evidence
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS
 
 ERROR, WARNING, INFO = "error", "warning", "info"
 #: Real time: a tick that started this late means the plant stopped for that long (s): the
@@ -24,7 +23,6 @@ STALL_S = 0.050
 EXIT_CODES = {"healthy": 0, "unhealthy": 1, "incomplete": 3}
 #: The rig's own frames and who sends them: a capture count above the sender's is a second
 #: sender, below it a capture that missed frames.
-SENDERS = {SENSORS: "plant", RIG_STATUS: "plant", ACTUATOR: "ecu", ECU_STATUS: "ecu"}
 
 
 @dataclass(frozen=True)
@@ -206,9 +204,10 @@ def _capture(
     if ecu_report is not None:
         sent.update(ecu_report.get("sent", {}))
     seen: Mapping[str, int] = bus.get("frames_by_name", {})
-    for frame, sender in SENDERS.items():
-        if frame not in sent:
-            continue
+    # who sends what: the frames each process counted (their names are the rig map's)
+    senders = dict.fromkeys(timing.get("sent", {}), "plant")
+    senders.update(dict.fromkeys((ecu_report or {}).get("sent", {}), "ecu"))
+    for frame, sender in senders.items():
         got, want = int(seen.get(frame, 0)), int(sent[frame])
         if got > want:
             extra = got - want

@@ -208,7 +208,7 @@ class PlantLoop:
         #: the status frame's state values (RIG_Status.State): init, run, failsafe, done
         self.states = choices(status, st["state"])
         self._status_names = tuple(st.values())  # in rig.comm.rignames.STATUS_SOURCES order
-        self.link = TimedLink.of(wire, codec.db, self.dt, self.evidence, faults)  # None: ideal
+        self.link = TimedLink.of(wire, codec.db, self.dt, self.evidence, faults, n)  # None: ideal
         self._ecu_ids = {codec[n.actuator].frame_id, codec[n.ecu_status].frame_id}
         self._wire_offered = False  # an actuator frame went to the link in this tick
 

@@ -40,7 +40,7 @@ from rig.bus.arbitration import Bus, Transmission, TxQueueFull
 from rig.bus.wire import Bitrates, Frame, FrameTiming, encode, timing, worst_case_timing
 from rig.comm.dbc import bus_attribute
 from rig.comm.evidence import Evidence
-from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS
+from rig.comm.rignames import RigNames, rig_names
 from rig.errors import RigError
 from rig.run.faults import Fault
 from rig.run.spec import REALTIME_ANSWER_BUDGET, WireSpec
@@ -88,7 +88,10 @@ class TimedLink:
         dt: float,
         evidence: Evidence,
         faults: tuple[Fault, ...] = (),
+        names: RigNames | None = None,
     ) -> None:
+        n = names if names is not None else rig_names()  # the rig map's frame names
+        self._sensors_name, self._actuator_name = n.sensors, n.actuator
         nominal = spec.nominal_bitrate or int(bus_attribute(db, "Baudrate") or 500_000)
         data = spec.data_bitrate or int(bus_attribute(db, "BaudrateCANFD") or 2_000_000)
         try:
@@ -100,14 +103,14 @@ class TimedLink:
         self.budget_ns = round(REALTIME_ANSWER_BUDGET * dt * NS_PER_S)
         self.exec_ns = round(spec.ecu_exec_s * NS_PER_S)
         self.evidence = evidence
-        names = {m.name: m for m in db.messages}
-        self.plant_node = (names[SENSORS].senders or ["RIG"])[0]
-        self.ecu_node = (names[ACTUATOR].senders or ["ECU"])[0]
+        by_name = {m.name: m for m in db.messages}
+        self.plant_node = (by_name[n.sensors].senders or ["RIG"])[0]
+        self.ecu_node = (by_name[n.actuator].senders or ["ECU"])[0]
         self._by_id = {m.frame_id: m.name for m in db.messages}
         # The status frames' E2E counters (and so their bits) depend on how many handshake
         # frames went before tick 0, which a lockstep run does not fix: they take their worst
         # case, so lockstep and offline runs agree bit for bit (docs/bus.md, limits).
-        worst = {names[n].frame_id for n in (RIG_STATUS, ECU_STATUS) if n in names}
+        worst = {by_name[f].frame_id for f in (n.rig_status, n.ecu_status) if f in by_name}
         rates = self.rates
 
         def frame_timing(f: Frame) -> FrameTiming:
@@ -158,10 +161,12 @@ class TimedLink:
     @classmethod
     def of(
         cls, wire: WireSpec | None, db: Database, dt: float, evidence: Evidence,
-        faults: tuple[Fault, ...] = (),
+        faults: tuple[Fault, ...] = (), names: RigNames | None = None,
     ) -> TimedLink | None:  # fmt: skip
         """The link of a run's wire: None for an ideal one (no model: frames arrive at once)."""
-        return cls(wire, db, dt, evidence, faults) if wire and wire.kind == "timed" else None
+        if wire is None or wire.kind != "timed":
+            return None
+        return cls(wire, db, dt, evidence, faults, names)
 
     # ------------------------------------------------------------------ the plant's hooks
     def plant_frames(self, k: int, frames: list[can.Message]) -> None:
@@ -170,7 +175,7 @@ class TimedLink:
         for msg in frames:
             name = self._by_id.get(msg.arbitration_id, "")
             tag = Sent("plant", name, t, msg, k)
-            if name == SENSORS:
+            if name == self._sensors_name:
                 self._sensor[k] = tag
             self._push(t, self.plant_node, to_frame(msg), tag)
 
@@ -204,7 +209,7 @@ class TimedLink:
         for t in self.run(k, stop):
             if t is stop:
                 arrived = True
-            elif t.name == ACTUATOR and t.msg is not None:
+            elif t.name == self._actuator_name and t.msg is not None:
                 take(t.msg)
         return arrived
 
@@ -281,7 +286,7 @@ class TimedLink:
         self.stats.lost[why] = self.stats.lost.get(why, 0) + 1
         if tag.kind != "traffic":
             self.evidence.add(f"wire:{kind}:{tag.name}", max(tag.tick, 0))
-        if tag.kind == "plant" and tag.name == SENSORS:
+        if tag.kind == "plant" and tag.name == self._sensors_name:
             for _, _, waiting in self._waiting.pop(tag.tick, []):
                 self._lose(waiting, why)
 
@@ -311,13 +316,13 @@ class TimedLink:
                 self._changed(node, change, tx.eof_ns)
         for node in self._recovery:
             self._credit_node(node, FRAME_RECOVERY_BITS * self.rates.nominal_bit_ns, tx.eof_ns)
-        if tag.kind == "plant" and tag.name == SENSORS:
+        if tag.kind == "plant" and tag.name == self._sensors_name:
             for node, frame, waiting in self._waiting.pop(tag.tick, []):
                 waiting.sent_ns = tx.eof_ns + self.exec_ns
                 self._push(waiting.sent_ns, node, frame, waiting)
         elif tag.kind == "ecu":
             self._delivered.append(tag)
-            if tag.name == ACTUATOR:  # tick start -> actuator frame in: what the deadline bounds
+            if tag.name == self._actuator_name:  # tick start -> actuator in: the deadline's
                 st.answer_ns.append(tx.eof_ns - tag.tick * self.dt_ns)
 
     # ------------------------------------------------------------------ errors
@@ -414,11 +419,14 @@ def _error_message(err: em.ErrorFrame) -> can.Message:
     )  # fmt: skip
 
 
-def check_inputs(wire: WireSpec, faults: tuple[Fault, ...], db: Database, dt: float) -> None:
+def check_inputs(
+    wire: WireSpec, faults: tuple[Fault, ...], db: Database, dt: float,
+    names: RigNames | None = None,
+) -> None:  # fmt: skip
     """Fail before any process starts: bit rates, traffic specs and wire-fault targets (the
     plant builds the same link; real-time traffic parses the same specs)."""
     if wire.kind == "timed":
-        TimedLink(wire, db, dt, Evidence(), faults)
+        TimedLink(wire, db, dt, Evidence(), faults, names)
     elif wire.traffic:
         rates = Bitrates(
             wire.nominal_bitrate or int(bus_attribute(db, "Baudrate") or 500_000),
