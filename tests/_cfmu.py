@@ -24,7 +24,17 @@ IMPLEMENTED = {
     "fmi3Terminate", "fmi3GetVersion",
 }  # fmt: skip
 
-SOURCE = r"""
+#: The FMI 3.0 life cycle both C FMUs share (their ``Lag`` struct has a ``time``).
+FMI3_LIFECYCLE = r"""
+void fmi3FreeInstance(void *m) { free(m); }
+int fmi3EnterInitializationMode(void *m, bool td, double tol, double t0, bool sd, double t1) {
+    ((Lag *)m)->time = t0; return 0; }
+int fmi3ExitInitializationMode(void *m) { return 0; }
+int fmi3Terminate(void *m) { return 0; }
+"""
+
+SOURCE = (
+    r"""
 #include <math.h>
 #include <stdbool.h>
 #include <stdlib.h>
@@ -36,12 +46,9 @@ void *fmi3InstantiateCoSimulation(const char *name, const char *token, const cha
     bool visible, bool loggingOn, bool eventModeUsed, bool earlyReturnAllowed,
     const unsigned *required, size_t nRequired, void *env, log_t log, void *update) {
     Lag *m = calloc(1, sizeof(Lag)); m->tau = 0.01; m->env = env; m->log = log; return m; }
-void fmi3FreeInstance(void *m) { free(m); }
-int fmi3EnterInitializationMode(void *m, bool td, double tol, double t0, bool sd, double t1) {
-    ((Lag *)m)->time = t0; return 0; }
-int fmi3ExitInitializationMode(void *m) { return 0; }
-int fmi3Terminate(void *m) { return 0; }
-static double *ref(Lag *m, unsigned vr) {
+"""
+    + FMI3_LIFECYCLE
+    + r"""static double *ref(Lag *m, unsigned vr) {
     switch (vr) { case 0: return &m->time; case 1: return &m->u; case 2: return &m->y;
                   case 3: return &m->tau; default: return NULL; } }
 int fmi3GetFloat64(void *m, const unsigned *vr, size_t n, double *v, size_t nv) {
@@ -58,6 +65,7 @@ int fmi3DoStep(void *inst, double t, double h, bool noSet, bool *event, bool *te
     m->y = m->u + (m->y - m->u) * exp(-h / m->tau);
     m->time = t + h; *last = m->time; return 0; }
 """
+)
 
 MODEL = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="3.0" modelName="Lag"
@@ -159,19 +167,103 @@ ME_MODEL = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-def build_lag_me_fmu(folder: Path) -> Path:
-    """Compile and zip ``LagME.fmu`` (FMI 2.0 model exchange, linux64) in ``folder``."""
-    header = (HEADERS / "fmi2FunctionTypes.h").read_text()
-    names = {"fmi2" + n for n in re.findall(r"typedef\s+[\w\s\*]+?\s+fmi2(\w+)TYPE\s*\(", header)}
-    done = set(re.findall(r"(fmi2\w+)\(", ME_SOURCE))
+def _build(folder: Path, source: str, version: str, model: str, stem: str, platform: str) -> Path:
+    """Compile ``source`` with a stub (returning error) for every other FMI ``version``
+    function and zip it with ``model`` as ``{stem}.fmu``."""
+    header = (HEADERS / f"fmi{version}FunctionTypes.h").read_text()
+    pattern = rf"typedef\s+[\w\s\*]+?\s+fmi{version}(\w+)TYPE\s*\("
+    names = {f"fmi{version}" + n for n in re.findall(pattern, header)}
+    done = set(re.findall(rf"(fmi{version}\w+)\(", source))
     stubs = "".join(f"int {n}(void) {{ return 3; }}\n" for n in sorted(names - done))
-    src = folder / "lagme.c"
-    src.write_text(ME_SOURCE + stubs)
-    lib = folder / "lagme.so"
+    lower = stem.lower()
+    src = folder / f"{lower}.c"
+    src.write_text(source + stubs)
+    lib = folder / f"{lower}.so"
     subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", str(lib), str(src)],
                    check=True, capture_output=True)  # fmt: skip
-    fmu = folder / "LagME.fmu"
+    fmu = folder / f"{stem}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
-        z.writestr("modelDescription.xml", ME_MODEL)
-        z.write(lib, "binaries/linux64/lagme.so")
+        z.writestr("modelDescription.xml", model)
+        z.write(lib, f"binaries/{platform}/{lower}.so")
     return fmu
+
+
+def build_lag_me_fmu(folder: Path) -> Path:
+    """Compile and zip ``LagME.fmu`` (FMI 2.0 model exchange, linux64) in ``folder``."""
+    return _build(folder, ME_SOURCE, "2", ME_MODEL, "LagME", "linux64")
+
+
+ME3_SOURCE = (
+    r"""
+#include <stdbool.h>
+#include <stdlib.h>
+typedef void (*log_t)(void *env, int status, const char *category, const char *message);
+typedef struct { double time, u, y, tau, ts, gain; bool switched; } Lag;
+const char *fmi3GetVersion(void) { return "3.0"; }
+void *fmi3InstantiateModelExchange(const char *name, const char *token, const char *res,
+    bool visible, bool loggingOn, void *env, log_t log) {
+    Lag *m = calloc(1, sizeof(Lag)); m->tau = 0.01; m->ts = 0.0125; m->gain = 1.0; return m; }
+"""
+    + FMI3_LIFECYCLE
+    + r"""static double *ref(Lag *m, unsigned vr) {
+    switch (vr) { case 0: return &m->time; case 1: return &m->u; case 2: return &m->y;
+                  case 4: return &m->tau; case 5: return &m->ts; default: return NULL; } }
+int fmi3GetFloat64(void *inst, const unsigned *vr, size_t n, double *v, size_t nv) {
+    Lag *m = inst;
+    for (size_t i = 0; i < n; i++) {
+        if (vr[i] == 3) { v[i] = (m->gain * m->u - m->y) / m->tau; continue; }
+        double *p = ref(m, vr[i]); if (!p) return 3; v[i] = *p; }
+    return 0; }
+int fmi3SetFloat64(void *m, const unsigned *vr, size_t n, const double *v, size_t nv) {
+    for (size_t i = 0; i < n; i++) { double *p = ref(m, vr[i]); if (!p) return 3; *p = v[i]; }
+    return 0; }
+int fmi3SetTime(void *m, double t) { ((Lag *)m)->time = t; return 0; }
+int fmi3SetContinuousStates(void *m, const double *x, size_t n) { ((Lag *)m)->y = x[0]; return 0; }
+int fmi3GetContinuousStates(void *m, double *x, size_t n) { x[0] = ((Lag *)m)->y; return 0; }
+int fmi3GetContinuousStateDerivatives(void *inst, double *dx, size_t n) {
+    Lag *m = inst; dx[0] = (m->gain * m->u - m->y) / m->tau; return 0; }
+int fmi3GetNominalsOfContinuousStates(void *m, double *x, size_t n) { x[0] = 1.0; return 0; }
+int fmi3GetEventIndicators(void *m, double *z, size_t n) { return 0; }
+int fmi3GetNumberOfEventIndicators(void *m, size_t *n) { *n = 0; return 0; }
+int fmi3GetNumberOfContinuousStates(void *m, size_t *n) { *n = 1; return 0; }
+int fmi3EnterEventMode(void *m) { return 0; }
+/* a time event at t_switch: the gain of the lag goes from 1 to 2 */
+int fmi3UpdateDiscreteStates(void *inst, bool *needed, bool *terminate, bool *nominals,
+                             bool *values, bool *defined, double *next) {
+    Lag *m = inst;
+    if (!m->switched && m->time >= m->ts - 1e-12) { m->switched = true; m->gain = 2.0; }
+    *needed = false; *terminate = false; *nominals = false; *values = false;
+    *defined = !m->switched; *next = m->ts; return 0; }
+int fmi3EnterContinuousTimeMode(void *m) { return 0; }
+int fmi3CompletedIntegratorStep(void *m, bool noSet, bool *enter, bool *terminate) {
+    *enter = false; *terminate = false; return 0; }
+"""
+)
+
+ME3_MODEL = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="Lag3ME"
+    instantiationToken="{5b0d7e2a-6c1f-4f0e-9d3b-2a4c6e8f0a13}">
+  <ModelExchange modelIdentifier="lag3me"/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>
+    <Float64 name="u" valueReference="1" causality="input" variability="continuous" start="0"/>
+    <Float64 name="y" valueReference="2" causality="output" variability="continuous"
+        initial="exact" start="0"/>
+    <Float64 name="der(y)" valueReference="3" causality="local" variability="continuous"
+        derivative="2"/>
+    <Float64 name="tau" valueReference="4" causality="parameter" variability="fixed" start="0.01"/>
+    <Float64 name="t_switch" valueReference="5" causality="parameter" variability="fixed"
+        start="0.0125"/>
+  </ModelVariables>
+  <ModelStructure>
+    <Output valueReference="2"/>
+    <ContinuousStateDerivative valueReference="3"/>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_lag_me3_fmu(folder: Path) -> Path:
+    """Compile and zip ``Lag3ME.fmu`` (FMI 3.0 model exchange, x86_64-linux) in ``folder``: the
+    lag tau dy/dt = g u - y whose gain g steps from 1 to 2 at the time event t_switch."""
+    return _build(folder, ME3_SOURCE, "3", ME3_MODEL, "Lag3ME", "x86_64-linux")

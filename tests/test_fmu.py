@@ -180,6 +180,36 @@ def test_model_exchange_fmu_is_integrated_by_cvode_over_each_tick(tmp_path: Path
     assert abs(y) > 0.5  # the lag did move (not a trivially zero comparison)
 
 
+def test_fmi3_model_exchange_fmu_is_integrated_through_its_time_event(tmp_path: Path) -> None:
+    """FMI 3.0 model exchange (fmpy.fmi3.FMU3Model): CVode integrates each tick, stopping at
+    the FMU's time event t_switch (between two ticks), where the lag's gain steps 1 -> 2."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import _cfmu
+
+    fmu = _cfmu.build_lag_me3_fmu(tmp_path)
+    info = describe(fmu)
+    assert info.fmi_version == "3.0" and info.model_exchange and not info.co_simulation
+    tau, dt, ts = 0.02, 0.001, 0.0125
+    inputs = [1.0 if (k // 50) % 2 else -2.0 for k in range(300)]  # jumps at ticks
+    exact, y = [], 0.0
+    for k, u in enumerate(inputs):  # the exact solution, piece by piece around the event
+        exact.append(y)
+        for a, b in ((k * dt, min((k + 1) * dt, ts)), (max(k * dt, ts), (k + 1) * dt)):
+            if b > a:
+                target = (1.0 if b <= ts else 2.0) * u
+                y = target + (y - target) * math.exp(-(b - a) / tau)
+    with FmuPlant(fmu, dt, inputs=("u",), outputs=("y",), start={"tau": tau}) as p:
+        seen = []
+        for u in inputs:
+            seen.append(p.read()[0])
+            p.step([u])
+        seen.append(p.read()[0])
+    worst = max(abs(g - w) for g, w in zip(seen, [*exact, y], strict=True))
+    # CVode at a relative tolerance of 1e-6, restarted at each input jump and at the event
+    assert worst < 1e-4
+    assert abs(y) > 1.5  # the gain did switch (|y| -> 2 |u|, not |u|)
+
+
 def test_a_non_finite_output_stops_the_run_naming_the_output(halfcar_fmu: Path) -> None:
     with FmuPlant(halfcar_fmu, 0.001, inputs=("uf", "ur"), outputs=STATES) as p:
         p.step([math.nan, 0.0])  # a NaN force makes the whole state NaN after one step

@@ -7,7 +7,7 @@ built-in plant's (docs/architecture.md): outputs at t_k are read before the step
 frame of tick k), the tick's inputs are set and held over ``[t_k, t_k + dt)``, then one
 ``doStep(t_k, dt)``.
 
-Co-simulation FMUs (FMI 2.0 and 3.0) are supported, and FMI 2.0 model-exchange FMUs, which
+Co-simulation FMUs (FMI 2.0 and 3.0) are supported, and model-exchange FMUs (FMI 2.0, 3.0), which
 FMPy's CVode solver integrates over each tick instead of ``doStep`` (rig.model.fmu_me).
 Every failure is one line naming the FMU, the variable and the simulated time
 (``RigError``), with the FMU's own last log message.
@@ -151,14 +151,12 @@ class FmuPlant:
         self.tick = 0
         self.log: list[str] = []  # the FMU's own log messages (last ones name the cause)
         where = f"FMU {self.path.name}"
-        #: model exchange (FMI 2.0): FMPy's CVode integrates each tick (rig.model.fmu_me)
+        #: model exchange (FMI 2.0, 3.0): FMPy's CVode integrates each tick (rig.model.fmu_me)
         self.model_exchange = not self.info.co_simulation
-        if self.model_exchange and (
-            not self.info.model_exchange or self.info.fmi_version.startswith("3")
-        ):
+        if self.model_exchange and not self.info.model_exchange:
             raise RigError(
-                f"{where} has no co-simulation interface and is not an FMI 2.0 model-exchange "
-                "FMU; export it for co-simulation (FMI 2.0/3.0) or FMI 2.0 model exchange"
+                f"{where} has neither a co-simulation nor a model-exchange interface; export "
+                "it for co-simulation or model exchange (FMI 2.0 or 3.0)"
             )
         self._in = tuple(self._real(n, where, ("input",)) for n in inputs)
         self._out = tuple(self._real(n, where, ()) for n in outputs)
@@ -202,12 +200,12 @@ class FmuPlant:
         extract(str(self.path), self._dir)
         md_id = self._model_identifier()
         if self._fmi3:
-            from fmpy.fmi3 import FMU3Slave
+            from fmpy.fmi3 import FMU3Model, FMU3Slave
 
             def log3(_env: Any, status: int, category: bytes, message: bytes) -> None:
                 self._on_log(status, category, message)
 
-            self._fmu = FMU3Slave(
+            self._fmu = (FMU3Model if self.model_exchange else FMU3Slave)(
                 guid=self._guid, unzipDirectory=self._dir, modelIdentifier=md_id,
                 instanceName=instance_name,
             )  # fmt: skip

@@ -1,10 +1,12 @@
-"""Model-exchange FMUs (FMI 2.0) as the rig's plant: FMPy's CVode solver integrates each tick.
+"""Model-exchange FMUs (FMI 2.0, 3.0) as the rig's plant: FMPy's CVode integrates each tick.
 
 A model-exchange FMU has no ``doStep``: the importer integrates its derivatives. Here each
 tick's inputs are set and held, the solver restarts from the tick's state (the inputs jump
 at tick boundaries, a zero-order hold), and CVode (SUNDIALS, shipped with FMPy) integrates
 to ``t_k + dt`` with at most one tick per internal step, handling time, state and step
-events by the FMI 2.0 event iteration as FMPy's own ``simulate_fmu`` does (docs/fmu.md).
+events by the FMI event iteration as FMPy's own ``simulate_fmu`` does (docs/fmu.md). FMI 3.0
+differs only in names: ``updateDiscreteStates`` (same six results as FMI 2.0's
+``newDiscreteStates``) and ``getContinuousStateDerivatives`` (FMPy 0.3.32, fmpy.fmi3.FMU3Model).
 """
 
 from __future__ import annotations
@@ -26,12 +28,15 @@ class _HeldInputs:
 
 
 class MeStepper:
-    """One tick ``step(t, dt)`` of an initialised FMI 2.0 model-exchange instance."""
+    """One tick ``step(t, dt)`` of an initialised FMI 2.0 or 3.0 model-exchange instance."""
 
     def __init__(self, fmu: Any, md: Any, t0: float, dt: float) -> None:
         from fmpy.sundials import CVodeSolver
 
         self.fmu = fmu
+        fmi3 = str(md.fmiVersion).startswith("3")
+        self._update = fmu.updateDiscreteStates if fmi3 else fmu.newDiscreteStates
+        get_dx = fmu.getContinuousStateDerivatives if fmi3 else fmu.getDerivatives
         self.next_event: float | None = None
         self._event_iteration()
         fmu.enterContinuousTimeMode()
@@ -39,18 +44,16 @@ class MeStepper:
         self.solver = CVodeSolver(
             nx=md.numberOfContinuousStates, nz=md.numberOfEventIndicators,
             get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates,
-            get_dx=fmu.getDerivatives, get_z=fmu.getEventIndicators,
+            get_dx=get_dx, get_z=fmu.getEventIndicators,
             get_nominals=fmu.getNominalsOfContinuousStates, set_time=fmu.setTime,
             input=_HeldInputs(), startTime=t0, maxStep=dt,
             relativeTolerance=RELATIVE_TOLERANCE,
         )  # fmt: skip
 
     def _event_iteration(self) -> None:
-        """FMI 2.0 event mode: update discrete states until the FMU needs no more."""
+        """Event mode: update discrete states until the FMU needs no more."""
         while True:
-            (needed, terminate, _nominals, _values, defined, next_time) = (
-                self.fmu.newDiscreteStates()
-            )
+            (needed, terminate, _nominals, _values, defined, next_time) = self._update()
             if terminate:
                 raise RuntimeError("the FMU asked to terminate the simulation")
             if not needed:
