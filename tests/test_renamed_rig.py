@@ -134,6 +134,28 @@ def test_the_renamed_rig_gives_the_built_in_records(renamed: Path, compiled: boo
     assert np.any(want[1]["uf"] != 0.0)  # the ECU answered: forces went through the frames
 
 
+def test_faults_name_the_maps_frames_and_hit_the_same_ticks(renamed: Path) -> None:
+    """Frame and wire faults under the renamed map name its frames; the loop and the timed
+    wire apply them as the built-in rig applies the same faults to its own frames."""
+    from rig.comm.dbc import load_dbc
+    from rig.run.faults import parse_faults
+
+    sc = Scenario(road="bump", case="II", controller="qlf", impl="hil", duration=0.5)
+    names = rig_names(renamed)
+    spec = ["drop:{}:0.1-0.12", "corrupt:{}:0.2-0.201", "biterror:{}:0.3-0.302"]
+    builtin = ("RIG_Sensors", "ECU_Actuator", "RIG_Sensors")
+    mine = ("PlantOut", "CtrlCmd", "PlantOut")
+    want = run_offline_hil(
+        sc, faults=parse_faults(s.format(f) for s, f in zip(spec, builtin, strict=True))
+    )
+    faults = parse_faults([s.format(f) for s, f in zip(spec, mine, strict=True)], names=names)
+    assert [f.frame for f in faults] == list(mine)
+    got = run_offline_hil(sc, faults=faults, db=load_dbc(names.dbc), names=names)
+    same(want[0], got[0])
+    same(want[1], got[1])
+    assert want[2].health.stale_ticks > 0 and got[2].health.injected == want[2].health.injected
+
+
 def test_the_renamed_dbc_with_the_built_in_names_is_one_line(renamed: Path) -> None:
     with pytest.raises(RigError) as info:
         load_checked(renamed.with_suffix(".dbc"))

@@ -210,7 +210,8 @@ def _validated(args: argparse.Namespace) -> tuple[list[Scenario], Path]:
         raise RigError("--no-rerun contradicts --rerun/--spawn/--connect: pick one")
     pin_cpu(_pin_option(args.pin))
     parse_spec(args.bus)
-    parse_faults(args.fault)  # a bad --fault is the user's mistake: say so before any process
+    # a bad --fault is the user's mistake: say so before any process
+    parse_faults(args.fault, names=rig_names(args.map))
     base = scenario_from_args(args, impl="hil")
     origin = duration_origin(args)
     if args.matrix:
@@ -246,6 +247,7 @@ def _rt_priority(args: argparse.Namespace) -> int | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.comm.rignames import rig_names
     from rig.run.faults import parse_faults
     from rig.run.health import EXIT_CODES
     from rig.run.launcher import LaunchOptions, launch
@@ -257,7 +259,8 @@ def run(args: argparse.Namespace) -> int:
         bus=args.bus, mode=args.mode, dbc=args.dbc, map=args.map,
         timeout_ticks=args.timeout_ticks or DEFAULT_TIMEOUT_TICKS,
         capture=not args.no_capture, progress=not args.quiet,
-        faults=parse_faults(args.fault), force=args.force, rt_priority=_rt_priority(args),
+        faults=parse_faults(args.fault, names=rig_names(args.map)), force=args.force,
+        rt_priority=_rt_priority(args),
         rerun=not args.no_rerun, connect=args.connect, pin=_pin_option(args.pin),
         spawn=(args.spawn or args.rerun) and not args.connect,
         wire=wire_from_args(args),

@@ -79,6 +79,7 @@ def load_scenario(args: argparse.Namespace) -> Any:
 def plant_spec(args: argparse.Namespace) -> Any:
     """The run spec: ``--spec FILE``, else ``--scenario-json``/options with --mode, --fault
     and the wire options."""
+    from rig.comm.rignames import rig_names
     from rig.run.faults import parse_faults
     from rig.run.spec import PlantSpec
 
@@ -89,7 +90,8 @@ def plant_spec(args: argparse.Namespace) -> Any:
     else:
         scenario = scenario_from_args(args, impl="hil")
     timeout = args.timeout_ticks or DEFAULT_TIMEOUT_TICKS
-    return PlantSpec(scenario, args.mode, timeout, parse_faults(args.fault), wire_from_args(args))
+    faults = parse_faults(args.fault, names=rig_names(args.map))  # the map's frame names
+    return PlantSpec(scenario, args.mode, timeout, faults, wire_from_args(args))
 
 
 def run_fmu(args: argparse.Namespace) -> int:

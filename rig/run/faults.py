@@ -12,10 +12,11 @@ faults: docs/bus.md, "Errors on the wire").
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from rig.comm.frames import ACTUATOR, ECU_STATUS, RIG_STATUS, SENSORS
+from rig.comm.rignames import RigNames
 from rig.errors import RigError
 
 #: Frame faults (the plant loop) and the frames each may hit; PARAM is their count of ticks.
@@ -154,7 +155,24 @@ def _targets(kind: str, frames: tuple[str, ...]) -> tuple[str, ...] | None:
 
 
 def parse_faults(
-    items: Iterable[str | Fault], frames: tuple[str, ...] = FRAMES
+    items: Iterable[str | Fault], frames: tuple[str, ...] = FRAMES, names: RigNames | None = None
 ) -> tuple[Fault, ...]:
-    """Faults from the command line or a test: text is parsed, typed faults pass through."""
-    return tuple(f if isinstance(f, Fault) else Fault.parse(f, frames) for f in items)
+    """Faults from the command line or a test: text is parsed, typed faults pass through.
+    ``names``: the built-in rig under a rig map's names: its faults name the map's frames
+    (checked as the built-in ones they stand for, kept under the map's names, which the
+    plant loop, the wire and the injector use)."""
+    if names is None:
+        return tuple(f if isinstance(f, Fault) else Fault.parse(f, frames) for f in items)
+    mine = (names.sensors, names.actuator, names.ecu_status, names.rig_status)
+    to_builtin = dict(zip(mine, (SENSORS, ACTUATOR, ECU_STATUS, RIG_STATUS), strict=True))
+    to_mine = {v: k for k, v in to_builtin.items()}
+    out = []
+    for f in items:
+        if not isinstance(f, Fault):
+            kind, sep, rest = f.partition(":")
+            target, sep2, window = rest.partition(":")
+            if sep and sep2 and target in to_builtin:
+                f = f"{kind}:{to_builtin[target]}:{window}"
+            f = Fault.parse(f, frames)
+        out.append(replace(f, frame=to_mine.get(f.frame, f.frame)))
+    return tuple(out)

@@ -23,7 +23,7 @@ import can
 from rig.bus.spec import open_bus
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
-from rig.comm.frames import RIG_STATUS, SENSORS, STATE_SIGNALS
+from rig.comm.rignames import RigNames, rig_names
 from rig.run.faults import Fault
 
 
@@ -37,7 +37,9 @@ class Injector:
         db: Path,
         procs: dict[str, subprocess.Popen[bytes]],
         server_pid: Callable[[], int | None],
+        names: RigNames | None = None,
     ) -> None:
+        self.names = names if names is not None else rig_names()  # the rig map's frames
         self.faults = tuple(f for f in faults if not f.in_loop and not f.on_wire)
         self.bus_spec = bus_spec
         self.codec = Codec(load_dbc(db))
@@ -65,9 +67,10 @@ class Injector:
 
     # -- the watch loop --------------------------------------------------------------------
     def _watch(self) -> None:
-        status = self.codec[RIG_STATUS]
-        sensors = self.codec[SENSORS]
-        spoofer = Codec(self.codec.db)[SENSORS]  # a third node's own E2E counter
+        n = self.names
+        status = self.codec[n.rig_status]
+        sensors = self.codec[n.sensors]
+        spoofer = Codec(self.codec.db)[n.sensors]  # a third node's own E2E counter
         bus = open_bus(self.bus_spec, fd=True)
         opened: set[int] = set()
         closed: set[int] = set()
@@ -82,13 +85,13 @@ class Injector:
                 if msg.arbitration_id == status.frame_id:
                     ok, values = status.decode(msg.data)
                     if ok.accepted:
-                        self._at(float(values["SimTime"]), opened, closed)
+                        self._at(float(values[n.status["time"]]), opened, closed)
                 elif msg.arbitration_id == sensors.frame_id and self._spoofing(opened, closed):
                     ok, values = sensors.decode(msg.data)
                     if ok.accepted:
-                        fake = dict.fromkeys(STATE_SIGNALS, 0.0)
-                        fake["zc"] = 0.3  # m: a wrong heave, far from the real one
-                        fake["Tick"] = int(values["Tick"]) + 1
+                        fake = dict.fromkeys(n.states, 0.0)
+                        fake[n.states[0]] = 0.3  # m: a wrong heave x1, far from the real one
+                        fake[n.tick] = int(values[n.tick]) + 1
                         bus.send(spoofer.message_for(fake))
         finally:
             bus.shutdown()

@@ -175,7 +175,9 @@ def launch(
 
     def after_start(procs: dict[str, subprocess.Popen[bytes]]) -> Callable[[], None]:
         nonlocal injector
-        injector = Injector(opts.faults, str(spec), db, procs, lambda: _server_pid(spec, server))
+        injector = Injector(
+            opts.faults, str(spec), db, procs, lambda: _server_pid(spec, server), names
+        )
         injector.start()
         if on_started is not None:
             on_started(procs)
