@@ -136,8 +136,10 @@ def launch(
         _pin(server.pid, cpu)
     run = stage(folder, force=opts.force)
     spec_doc.save(run.spec)
-    run.write_json(run.state, {"complete": False, "reason": "running", "launcher_pid": os.getpid(),
-                               "dbc": str(db), "bus": str(spec)})  # fmt: skip
+    run.write_json(run.state, {
+        "complete": False, "reason": "running", "launcher_pid": os.getpid(), "dbc": str(db),
+        "bus": str(spec), "sensors": names.sensors,
+    })  # fmt: skip
     env = dict(os.environ, CANRIG_DBC=str(db), PYTHONUNBUFFERED="1")
     if opts.rt_priority is not None:
         env[RT_ENV] = "1"  # the processes lock their memory themselves (rig.process)
@@ -213,7 +215,7 @@ def launch(
         _record_bus(run, summary, run_id, viewer, db, (names.sensors, names.tick))
     run.write_json(run.state, {
         "complete": summary["complete"], "reason": health["verdict"], "exit_codes": exit_codes,
-        "signal": interrupted["sig"], "dbc": str(db), "bus": str(spec),
+        "signal": interrupted["sig"], "dbc": str(db), "bus": str(spec), "sensors": names.sensors,
     })  # fmt: skip
     final = commit(run, folder)
     return RunResult(

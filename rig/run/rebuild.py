@@ -40,7 +40,7 @@ def rebuild(run: RunFolder) -> dict[str, Any]:
     summary = assemble(
         run, destination=run.path, db=db, bus_spec=str(state.get("bus", "?")),
         exit_codes=dict(state.get("exit_codes", {})), signum=int(state.get("signal", 0)),
-        launcher_died=died,
+        launcher_died=died, sensors_name=state.get("sensors"),
     )  # fmt: skip
     summary["rebuilt"] = True
     run.write_summary(summary)

@@ -91,7 +91,7 @@ class TimedLink:
         names: RigNames | None = None,
     ) -> None:
         n = names if names is not None else rig_names()  # the rig map's frame names
-        self._sensors_name, self._actuator_name = n.sensors, n.actuator
+        self.sensors_name, self.actuator_name = n.sensors, n.actuator
         nominal = spec.nominal_bitrate or int(bus_attribute(db, "Baudrate") or 500_000)
         data = spec.data_bitrate or int(bus_attribute(db, "BaudrateCANFD") or 2_000_000)
         try:
@@ -175,7 +175,7 @@ class TimedLink:
         for msg in frames:
             name = self._by_id.get(msg.arbitration_id, "")
             tag = Sent("plant", name, t, msg, k)
-            if name == self._sensors_name:
+            if name == self.sensors_name:
                 self._sensor[k] = tag
             self._push(t, self.plant_node, to_frame(msg), tag)
 
@@ -209,7 +209,7 @@ class TimedLink:
         for t in self.run(k, stop):
             if t is stop:
                 arrived = True
-            elif t.name == self._actuator_name and t.msg is not None:
+            elif t.name == self.actuator_name and t.msg is not None:
                 take(t.msg)
         return arrived
 
@@ -286,7 +286,7 @@ class TimedLink:
         self.stats.lost[why] = self.stats.lost.get(why, 0) + 1
         if tag.kind != "traffic":
             self.evidence.add(f"wire:{kind}:{tag.name}", max(tag.tick, 0))
-        if tag.kind == "plant" and tag.name == self._sensors_name:
+        if tag.kind == "plant" and tag.name == self.sensors_name:
             for _, _, waiting in self._waiting.pop(tag.tick, []):
                 self._lose(waiting, why)
 
@@ -316,13 +316,13 @@ class TimedLink:
                 self._changed(node, change, tx.eof_ns)
         for node in self._recovery:
             self._credit_node(node, FRAME_RECOVERY_BITS * self.rates.nominal_bit_ns, tx.eof_ns)
-        if tag.kind == "plant" and tag.name == self._sensors_name:
+        if tag.kind == "plant" and tag.name == self.sensors_name:
             for node, frame, waiting in self._waiting.pop(tag.tick, []):
                 waiting.sent_ns = tx.eof_ns + self.exec_ns
                 self._push(waiting.sent_ns, node, frame, waiting)
         elif tag.kind == "ecu":
             self._delivered.append(tag)
-            if tag.name == self._actuator_name:  # tick start -> actuator in: the deadline's
+            if tag.name == self.actuator_name:  # tick start -> actuator in: the deadline's
                 st.answer_ns.append(tx.eof_ns - tag.tick * self.dt_ns)
 
     # ------------------------------------------------------------------ errors

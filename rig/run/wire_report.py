@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 
 from rig.bus.spec import parse_spec, vcan_available
-from rig.comm.frames import ACTUATOR
 from rig.run.timed_link import NS_PER_S, TimedLink
 
 
@@ -49,9 +48,9 @@ class WireSeries:
         if span > 0:
             out["wire/load_percent"] = 100.0 * (st.busy_ns - self._busy_ns) / span
         self._busy_ns, self._at_ns = st.busy_ns, now
-        lat = st.latency_ns.get(ACTUATOR)
+        lat = st.latency_ns.get(link.actuator_name)  # the rig map's actuator frame
         if lat:
-            out[f"wire/latency_us/{ACTUATOR}"] = lat[-1] / 1e3
+            out[f"wire/latency_us/{link.actuator_name}"] = lat[-1] / 1e3
         out["wire/error_frames"] = float(st.error_frames)
         out["wire/arbitration_losses"] = float(sum(st.losses.values()))
         for node, fc in link.fc.items():
