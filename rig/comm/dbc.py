@@ -30,34 +30,34 @@ def _cache_dir() -> Path:
     return Path(base) / "canrig"
 
 
-def _materialise(resource: Traversable) -> Path:
+def _materialise(resource: Traversable, name: str = DBC_NAME) -> Path:
     """A real file with ``resource``'s bytes (a zip member has no path that cantools, the
     child processes or ``cantools monitor`` could open), keyed by content, written atomically."""
     data = resource.read_bytes()
     folder = _cache_dir() / f"dbc-{hashlib.sha256(data).hexdigest()[:16]}"
-    path = folder / DBC_NAME
+    path = folder / name
     if not path.is_file() or path.read_bytes() != data:
         folder.mkdir(parents=True, exist_ok=True)
-        tmp = folder / f".{DBC_NAME}.{os.getpid()}"
+        tmp = folder / f".{name}.{os.getpid()}"
         tmp.write_bytes(data)
         os.replace(tmp, path)
     return path
 
 
-def packaged_dbc() -> Path:
-    """The DBC that ships with ``rig``: package data ``rig/dbc/canrig.dbc`` when installed (or
-    zipped), else the checkout's ``dbc/canrig.dbc`` beside the ``rig`` package (editable
-    installs and plain checkouts). Returns the installed location when neither exists, so the
-    error names where it was looked for."""
+def packaged_dbc(name: str = DBC_NAME) -> Path:
+    """The DBC (or another file of ``dbc/``: ``name``, e.g. the built-in rig map) that ships
+    with ``rig``: package data ``rig/dbc/NAME`` when installed (or zipped), else the checkout's
+    ``dbc/NAME`` beside the ``rig`` package (editable installs and plain checkouts). Returns
+    the installed location when neither exists, so the error names where it was looked for."""
     root = resources.files("rig")
-    installed = root / "dbc" / DBC_NAME
+    installed = root / "dbc" / name
     if installed.is_file():
-        return installed if isinstance(installed, Path) else _materialise(installed)
+        return installed if isinstance(installed, Path) else _materialise(installed, name)
     if isinstance(root, Path):
-        checkout = root.parent / "dbc" / DBC_NAME
+        checkout = root.parent / "dbc" / name
         if checkout.is_file():
             return checkout
-        return Path(root) / "dbc" / DBC_NAME
+        return Path(root) / "dbc" / name
     return Path(str(installed))
 
 

@@ -64,8 +64,8 @@ class RigNames:
 
 
 def default_map_path() -> Path:
-    """The built-in rig's map: ``canrig.toml`` beside the packaged DBC."""
-    return packaged_dbc().with_name("canrig.toml")
+    """The built-in rig's map: ``canrig.toml``, package data beside the packaged DBC."""
+    return packaged_dbc("canrig.toml")
 
 
 def halfcar_names(rigmap: RigMap) -> RigNames:
@@ -123,15 +123,17 @@ def halfcar_names(rigmap: RigMap) -> RigNames:
 
 
 @lru_cache(maxsize=8)
-def _names(path: Path) -> RigNames:
-    return halfcar_names(load_map(path))
+def _names(path: Path, dbc: Path | None) -> RigNames:
+    return halfcar_names(load_map(path, dbc=dbc))
 
 
 def rig_names(map_path: StringPathLike | None = None) -> RigNames:
-    """The names of the rig map at ``map_path`` (default: the built-in ``canrig.toml``),
-    loaded and checked once per process and file."""
-    p = Path(map_path) if map_path is not None else default_map_path()
-    return _names(p.resolve())
+    """The names of the rig map at ``map_path`` (default: the built-in ``canrig.toml``, read
+    against the packaged DBC wherever the map was installed), loaded and checked once per
+    process and file."""
+    if map_path is None:
+        return _names(default_map_path().resolve(), packaged_dbc().resolve())
+    return _names(Path(map_path).resolve(), None)
 
 
 def run_dbc(map_path: StringPathLike | None, dbc: StringPathLike | None) -> str | None:
