@@ -3,7 +3,9 @@
 The launcher only starts, watches and stops processes, captures the bus (``rig.run.capture``),
 and turns the processes' records into the run summary (``rig.run.health`` judges it); it
 never touches the loop itself. The plant gets its experiment as one run spec file
-(``rig.run.spec``); the ECU, a device of its own, gets its ordinary command line.
+(``rig.run.spec``); the ECU, a device of its own, gets its ordinary command line. Both get
+the rig map (``--map``) when one names the built-in rig's frames. Starting, watching and
+stopping is ``rig.run.processes``' one launch sequence, the FMU launch's too.
 """
 
 from __future__ import annotations
@@ -38,7 +40,6 @@ from rig.run.injector import Injector
 from rig.run.pinning import AUTO_CPU as AUTO_CPU  # the CLI's --pin auto
 from rig.run.pinning import pin as _pin
 from rig.run.pinning import pin_cpu
-from rig.run.processes import EXIT_GRACE_S as EXIT_GRACE_S  # rig.run.fmu_launch's
 from rig.run.processes import LaunchSequence
 from rig.run.progress import Progress
 from rig.run.spec import DEFAULT_TIMEOUT_TICKS, PlantSpec, WireSpec
