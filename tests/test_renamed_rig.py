@@ -196,3 +196,21 @@ def test_rig_launch_with_the_renamed_map_runs_the_rig_bit_for_bit(
     same(ecu, {k: got_ecu[k] for k in ecu})
     bus = json.loads(p.stdout)["bus"]
     assert bus["frames_by_name"]["PlantOut"] == 500 and "RIG_Sensors" not in bus["frames_by_name"]
+
+
+@pytest.mark.parametrize("command", ["plant", "launch"])
+def test_a_bad_map_of_the_built_in_rig_is_exit_2_in_one_line(renamed: Path, command: str) -> None:
+    """Checked before any bus, process or folder: ``rig plant/launch --map`` of a map whose
+    status frame lacks a source the built-in plant sends."""
+    bad = renamed.with_name(f"bad-{command}.toml")
+    bad.write_text(
+        renamed.read_text().replace('NStale = { rig = "stale_ticks" }', "NStale = { value = 0 }")
+    )
+    p = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", command, "--map", str(bad), "--bus",
+         "rigbus:/nonexistent/x.sock", "--duration", "0.1"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1, p.stderr
+    assert str(bad) in lines[0] and 'rig = "stale_ticks"' in lines[0]
