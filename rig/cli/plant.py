@@ -60,7 +60,9 @@ def add_fmu_arguments(p: argparse.ArgumentParser) -> None:
     """Your own plant: an FMU behind a rig map (docs/fmu.md); ``rig launch`` takes them too."""
     g = p.add_argument_group("FMU plant (docs/fmu.md)")
     g.add_argument("--fmu", type=Path, default=None, help="run this FMU as the plant")
-    g.add_argument("--map", type=Path, default=None, help="rig map TOML binding DBC and FMU")
+    g.add_argument("--map", type=Path, default=None,
+                   help="rig map TOML: names the built-in rig's frames (default "
+                   "dbc/canrig.toml); with --fmu, binds DBC and FMU")  # fmt: skip
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="FMU start value or parameter (overrides the map's [start])")  # fmt: skip
 
@@ -77,6 +79,7 @@ def load_scenario(args: argparse.Namespace) -> Any:
 def plant_spec(args: argparse.Namespace) -> Any:
     """The run spec: ``--spec FILE``, else ``--scenario-json``/options with --mode, --fault
     and the wire options."""
+    from rig.comm.rignames import rig_names
     from rig.run.faults import parse_faults
     from rig.run.spec import PlantSpec
 
@@ -87,14 +90,15 @@ def plant_spec(args: argparse.Namespace) -> Any:
     else:
         scenario = scenario_from_args(args, impl="hil")
     timeout = args.timeout_ticks or DEFAULT_TIMEOUT_TICKS
-    return PlantSpec(scenario, args.mode, timeout, parse_faults(args.fault), wire_from_args(args))
+    faults = parse_faults(args.fault, names=rig_names(args.map))  # the map's frame names
+    return PlantSpec(scenario, args.mode, timeout, faults, wire_from_args(args))
 
 
 def run_fmu(args: argparse.Namespace) -> int:
     from rig.run.fmu_plant import FmuRun
     from rig.run.fmu_plant import run as run_fmu_plant
 
-    if args.fmu is None or args.map is None:
+    if args.map is None:
         raise RigError("--fmu and --map go together: give the FMU and the rig map binding it")
     scenario = load_scenario(args)
     return run_fmu_plant(FmuRun(
@@ -118,20 +122,25 @@ def _load(cls: Any, path: Path) -> Any:
 def run(args: argparse.Namespace) -> int:
     from rig.bus.spec import parse_spec
     from rig.comm.dbc import dbc_path
+    from rig.comm.rignames import rig_names, run_dbc
     from rig.comm.roles import load_checked
     from rig.run.folder import RunFolder
     from rig.run.plant_process import RerunOptions, run_plant_process
     from rig.run.validate import check_output_dir, check_run
 
-    if args.fmu is not None or args.map is not None:
+    if args.fmu is not None:
         return run_fmu(args)
-    # every input checked before the bus is opened or a file written (docs/validation.md)
+    # every input checked before the bus is opened or a file written (docs/validation.md);
+    # the built-in plant's frames are named by --map (default dbc/canrig.toml)
     check_number(args.wait_ecu, "--wait-ecu")
     parse_spec(args.bus)
+    names = rig_names(args.map)
+    dbc = run_dbc(args.map, args.dbc)
     spec = plant_spec(args)
     source = args.spec or args.scenario_json
     where = f"scenario {source}: duration" if source else duration_origin(args)
-    check_run(spec.scenario, load_checked(args.dbc), dbc_path(args.dbc), duration_option=where)
+    check_run(spec.scenario, load_checked(dbc, names), dbc_path(dbc), duration_option=where,
+              names=names)  # fmt: skip
     if args.out is not None:
         check_output_dir(args.out)
     rerun = RerunOptions(
@@ -140,5 +149,6 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     out = RunFolder.at(args.out) if args.out is not None else None
     return run_plant_process(
-        spec, bus_spec=args.bus, dbc=args.dbc, out=out, rerun=rerun, wait_ecu_s=args.wait_ecu
-    )
+        spec, bus_spec=args.bus, dbc=dbc, out=out, rerun=rerun, wait_ecu_s=args.wait_ecu,
+        names=names,
+    )  # fmt: skip
