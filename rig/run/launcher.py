@@ -49,7 +49,6 @@ from rig.run.timed_link import check_inputs
 from rig.run.validate import check_output_dir, check_run
 
 
-
 @dataclass
 class LaunchOptions:
     """What ``rig launch`` was asked for (besides the scenario)."""
