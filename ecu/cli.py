@@ -8,6 +8,7 @@ import json
 import math
 import sys
 import tempfile
+import time
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -135,20 +136,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     def after_answer() -> None:
         if writer is not None and len(core.rows) % chunk == 0:
             writer.write_new(core.rows)  # at most one chunk is lost if this process dies
-        # during the run only where it cannot delay answers: lockstep, or a live viewer
-        if len(core.rows) % 100 == 0 and (not core.plant_realtime or args.connect is not None):
+        # during the run only for a live viewer (else all at the end, off the answer path)
+        if len(core.rows) % 100 == 0 and args.connect is not None:
             feeder().feed(core.rows, wall_time=wall)
 
     bus = open_bus(args.bus, fd=True, can_filters=filters)
     print(
         f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True
     )
+    cpu0 = time.process_time()
     try:
         end = run_ecu(
             core, bus, stale_s=args.stale_ms / 1e3, idle_exit_s=args.idle_exit,
             should_stop=stop, after_answer=after_answer, wall_time=wall,
         )  # fmt: skip
     finally:
+        cpu_s = time.process_time() - cpu0  # the serving loop's CPU (every thread), s
         bus.shutdown()
         feeder().feed(core.rows, wall_time=wall, final=True)
         rec.close()
@@ -165,6 +168,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         "by_status": c.by_status,
         "evidence": core.evidence.to_dict(),
         "sent": dict(core.sent),
+        "cpu_s": round(cpu_s, 6),
     }
     if args.stats is not None:
         args.stats.parent.mkdir(parents=True, exist_ok=True)

@@ -62,8 +62,21 @@ def run_ecu(
                         for out in core.stale():
                             send(out)
                 continue
+            if not core.plant_realtime:  # lockstep: the hot path, one frame at a time
+                rows = len(core.rows)
+                for out in on_message(msg):
+                    send(out)
+                if msg.arbitration_id == sensor_id:
+                    if wall_time is not None and len(core.rows) > rows:
+                        wall_time.append(msg.timestamp)
+                    last_sensor = msg.timestamp
+                    if after_answer is not None:
+                        after_answer()
+                if core.done:
+                    return EcuExit("done")
+                continue
             batch = [msg]
-            if core.plant_realtime and msg.arbitration_id == sensor_id:
+            if msg.arbitration_id == sensor_id:
                 # Real time: take what is already queued and answer only the newest sensor
                 # frame (a mailbox, as a CAN controller has). In lockstep the plant sends the
                 # next frame only after this answer, so there is never a backlog to skip.

@@ -11,6 +11,7 @@ import contextlib
 import logging
 import multiprocessing as mp
 import os
+import random
 import selectors
 import signal
 import socket
@@ -637,3 +638,48 @@ def test_cli_refuses_a_path_that_is_not_a_socket(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert f"{path} exists and is not a socket" in err
     assert "Traceback" not in err
+
+
+_FILTER_SETS: list[list[dict[str, Any]]] = [
+    [{"can_id": 0x120, "can_mask": 0x7FF, "extended": False}],  # full mask: a set of IDs
+    [{"can_id": 0x18DA10F1, "can_mask": 0x1FFFFFFF, "extended": True}],
+    [{"can_id": 0x120, "can_mask": 0x7F0, "extended": False}],  # a mask: the filter list
+    [{"can_id": 0x121, "can_mask": 0x7FF}],  # no "extended": either kind of frame
+    [{"can_id": 0x920, "can_mask": 0xFFF, "extended": False}],  # ID bits beyond 11: never
+    [{"can_id": 0x120, "can_mask": 0x7FF, "extended": None}],  # python-can: never matches
+]
+
+
+@pytest.mark.parametrize("filters", _FILTER_SETS)
+def test_recv_filters_like_python_can(server: BusServer, filters: list[dict[str, Any]]) -> None:
+    """``RigBus.recv`` checks filters itself (the server does not, here): it lets through
+    exactly what python-can's own ``BusABC._matches_filters`` accepts."""
+    end = {"can_id": END_ID, "can_mask": 0x7FF, "extended": False}
+    rng = random.Random(13)
+    ids = [0x120, 0x121, 0x12F, 0x130, 0x18DA10F1, 0x18DA10F2, 0x7FE]
+    ids += [rng.randrange(END_ID) for _ in range(40)]
+    frames = [
+        can.Message(arbitration_id=i & (0x1FFFFFFF if ext else 0x7FF), is_extended_id=ext,
+                    data=bytes([n & 0xFF]))
+        for n, (i, ext) in enumerate((i, e) for i in ids for e in (False, True))
+    ]  # fmt: skip
+    rx = can.Bus(interface="rigbus", channel=str(server.path), server_filter=False,
+                 can_filters=[*filters, end])  # fmt: skip
+    tx = can.Bus(interface="rigbus", channel=str(server.path))
+    try:
+        for msg in frames:
+            tx.send(msg)
+        tx.send(can.Message(arbitration_id=END_ID, is_extended_id=False, data=b"end"))
+        got = []
+        while (msg := rx.recv(timeout=5.0)) is not None and msg.data != b"end":
+            got.append((msg.arbitration_id, msg.is_extended_id, bytes(msg.data)))
+        assert msg is not None, "the end frame never came"
+        want = [
+            (m.arbitration_id, m.is_extended_id, bytes(m.data))
+            for m in frames
+            if can.BusABC._matches_filters(rx, m)
+        ]
+        assert got == want
+    finally:
+        rx.shutdown()
+        tx.shutdown()

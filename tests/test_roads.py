@@ -10,7 +10,7 @@ from scipy.signal import welch
 
 from rig.errors import RigError
 from rig.model.params import ISO8608_GQ_N0, RoadParams, VehicleParams
-from rig.model.roads import RandomRoad, make_road
+from rig.model.roads import RandomRoad, make_road, random_table, synthesize_profile
 from rig.model.scenario import Scenario
 
 V = VehicleParams()
@@ -147,3 +147,29 @@ def test_random_road_knows_its_length_and_scenario_seed() -> None:
     assert r7.at(1.5) == _random(RoadParams(seed=7), 2.0).at(1.5)
     with pytest.raises(RigError, match="kind"):
         make_road(P, V)
+
+
+def test_random_road_ramp_on_its_nodes_only_is_the_whole_ramp_bit_for_bit() -> None:
+    """The ramp applied to the ramp's nodes only (w = 1 beyond) gives the same bits as the
+    smootherstep formula over every node (the table the plant and the simulators read)."""
+    sc = Scenario().replace(road="random", duration=4.0, seed=5)
+    rp = sc.road_params
+    length = rp.random_speed * (sc.duration + 1.0) + 4.0 * rp.grid_step
+    z, z1, z2, dx = synthesize_profile(rp, length, sc.seed)
+    n = min(z.size, math.ceil(length / dx) + 2)
+    z, z1, z2 = z[:n], z1[:n], z2[:n]
+    x = np.arange(n) * dx
+    ramp_len = rp.ramp_in * rp.random_speed
+    s = np.minimum(x / ramp_len, 1.0)  # the formula over every node
+    w = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    w1 = 30.0 * s * s * (1.0 - s) ** 2 / ramp_len
+    want = w * z
+    random_table.cache_clear()
+    got = random_table(rp, sc.duration, sc.seed)
+    assert ramp_len > 10 * dx and x[-1] > 2 * ramp_len  # the ramp is a part of the road
+    assert got.z.tobytes() == want.tobytes()
+    p0 = got.table[:, 0]
+    m0 = got.table[:, 1]
+    assert p0.tobytes() == want[:-1].tobytes()
+    assert m0.tobytes() == ((w1 * z + w * z1)[:-1] * dx).tobytes()
+    assert random_table(rp, sc.duration, sc.seed) is got  # synthesised once per process

@@ -10,6 +10,7 @@ import contextlib
 import os
 import select
 import socket
+import struct
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -21,6 +22,34 @@ from can.typechecking import AutoDetectedConfig, CanFilters
 from rig.bus import protocol as p
 from rig.bus.server import server_running
 from rig.errors import RigError
+
+#: The head of a T_FRAME packet up to the arbitration ID (``protocol.HEADER`` without the time).
+_ID_HEAD = struct.Struct("<BBBBI")
+#: ``_accept`` when only python-can's own filter check has the filters' meaning.
+_GENERAL = "python-can"
+#: What ``RigBus.recv`` lets through: None everything; a set of (ID, extended) for full-mask
+#: filters; the server's filter form (``protocol.filters_match``); or ``_GENERAL``.
+_Accept = None | frozenset[tuple[int, bool]] | list[p.ServerFilter] | str
+
+
+def _accept_of(filters: CanFilters | None) -> _Accept:
+    """``filters`` in the form ``RigBus.recv`` checks, with ``BusABC._matches_filters``'s
+    meaning (a filter's ``extended`` key, where present, must equal the frame's flag)."""
+    if not filters:
+        return None
+    if any(not isinstance(f.get("extended", False), bool) for f in filters):
+        return _GENERAL  # e.g. extended=None: python-can never matches it; keep its check
+    ids: set[tuple[int, bool]] = set()
+    for f in filters:
+        full = (1 << 29) - 1 if f.get("extended") else 0x7FF
+        can_id, mask = f["can_id"], f["can_mask"]
+        if "extended" not in f or mask & full != full or can_id & mask & ~full:
+            return [
+                (g["can_id"], g["can_mask"], 2 if g.get("extended") else int("extended" in g))
+                for g in filters
+            ]
+        ids.add((can_id & full, bool(f["extended"])))
+    return frozenset(ids)
 
 
 class RigBus(BusABC):
@@ -74,6 +103,7 @@ class RigBus(BusABC):
         self._sock = self._connect(connect_timeout)
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
+        self._accept: _Accept = None  # set by _apply_filters (BusABC.__init__ calls it)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     def _connect(self, timeout: float) -> socket.socket:
@@ -192,6 +222,37 @@ class RigBus(BusABC):
 
     # --- receive -------------------------------------------------------------------------
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """``BusABC.recv`` on a Unix socket without python-can's per-frame layers (clock
+        reads, logging, dict filters): the filters are checked in a precompiled form with
+        the same meaning (``_apply_filters``). The plant's and the ECU's lockstep hot path;
+        TCP and unusual filters take python-can's own ``recv``."""
+        accept = self._accept
+        if self._stream or isinstance(accept, str):
+            return super().recv(timeout)
+        deadline = None
+        while True:
+            packet = self._read_packet(timeout)
+            if packet is not None and packet[0] == p.T_FRAME:
+                _t, flags, _dlc, _n, arbitration_id = _ID_HEAD.unpack_from(packet)
+                if accept is None:
+                    return p.decode_message(packet, self.channel)
+                ext = bool(flags & p.F_EXTENDED)
+                if (
+                    (arbitration_id, ext) in accept
+                    if isinstance(accept, frozenset)
+                    else p.filters_match(accept, arbitration_id, ext)
+                ):
+                    return p.decode_message(packet, self.channel)
+            elif packet is None:
+                return None
+            if timeout is not None:  # not for us: wait again for what is left
+                now = time.monotonic()
+                deadline = now + timeout if deadline is None else deadline
+                timeout = deadline - now
+                if timeout <= 0:
+                    return None
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         packet = self._read_packet(timeout)
         if packet is None or packet[0] != p.T_FRAME:
@@ -266,6 +327,14 @@ class RigBus(BusABC):
             packet = p.encode_message(msg)
         except ValueError as exc:
             raise can.CanOperationError(f"invalid frame {msg}: {exc}") from exc
+        if not self._stream:  # one packet, sent whole or not at all: try it at once
+            try:
+                self._sock.send(packet)
+                return
+            except (BlockingIOError, InterruptedError):
+                pass  # full: wait as _send_packet does
+            except OSError as exc:
+                raise self._lost(exc) from exc
         self._send_packet(packet, timeout)
 
     def _send_packet(self, packet: bytes, timeout: float | None) -> None:
@@ -289,6 +358,7 @@ class RigBus(BusABC):
     # --- filters, fileno, shutdown, discovery ---------------------------------------------
 
     def _apply_filters(self, filters: CanFilters | None) -> None:
+        self._accept = _accept_of(filters)
         if not self._server_filter:
             return
         sock = getattr(self, "_sock", None)

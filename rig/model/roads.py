@@ -9,7 +9,8 @@ directly; the classes only build its arguments and check the random road's lengt
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from functools import lru_cache
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -213,49 +214,9 @@ class RandomRoad(_KernelRoad):
     ) -> None:
         self.speed = params.random_speed  # m/s
         self.delay = vehicle.wheelbase / self.speed  # s, rear behind front
-        length = self.speed * (duration + 1.0) + 4.0 * params.grid_step  # m, margin of 1 s
-        z, z1, z2, dx = synthesize_profile(params, length, seed)
-        n_used = min(z.size, math.ceil(length / dx) + 2)
-        z, z1, z2 = z[:n_used], z1[:n_used], z2[:n_used]
-        x = np.arange(n_used) * dx
-        ramp_len = params.ramp_in * self.speed  # m
-        if ramp_len > 0.0:  # smootherstep w(s) = 10s^3 - 15s^4 + 6s^5: w, w', w'' = 0 at ends
-            s = np.minimum(x / ramp_len, 1.0)
-            w = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
-            w1 = 30.0 * s * s * (1.0 - s) ** 2 / ramp_len
-            w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / ramp_len**2
-            z, z1, z2 = w * z, w1 * z + w * z1, w2 * z + 2.0 * w1 * z1 + w * z2
-        self.dx = dx
-        self.x_end = (n_used - 1) * dx
-        self.profile_x = x
-        self.profile_z = z
-        # Per interval, the quintic Hermite of (z, z', z'') at both ends as a polynomial in
-        # s = (x - x_i)/dx (Horner: about 20 flops per call); slope coefficients in m/s.
-        p0, p1 = z[:-1], z[1:]
-        m0, m1 = z1[:-1] * dx, z1[1:] * dx
-        c0, c1 = z2[:-1] * dx * dx, z2[1:] * dx * dx
-        dp = p1 - p0
-        a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
-        a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
-        a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
-        k = self.speed / dx  # d s / d t in 1/s
-        table = np.stack(
-            [
-                p0,
-                m0,
-                0.5 * c0,
-                a3,
-                a4,
-                a5,
-                k * m0,
-                k * c0,
-                3.0 * k * a3,
-                4.0 * k * a4,
-                5.0 * k * a5,
-            ],
-            axis=1,
-        )
-        self.table = np.ascontiguousarray(table)
+        t = random_table(params, duration, seed)
+        self.dx, self.x_end, self.profile_x, self.profile_z, self.table = t
+        k = self.speed / self.dx  # d s / d t in 1/s
         self._rate = k  # nodes per second
         self._delay_nodes = self.delay * k
         self.rp = np.array([self._rate, self._delay_nodes])
@@ -280,6 +241,69 @@ class RandomRoad(_KernelRoad):
         """z(x) in m and dz/dx in m/m; zero before x = 0, error past the tabulated length."""
         z, zd = self._eval(x / self.dx)
         return z, zd / self.speed
+
+
+class RandomTable(NamedTuple):
+    """A random road's profile and its quintic Hermite table (``RandomRoad``)."""
+
+    dx: float  # m, grid step
+    x_end: float  # m, the last node
+    x: FloatArray  # m, the nodes
+    z: FloatArray  # m, the ramped profile at the nodes
+    table: FloatArray  # (nodes - 1, 11) coefficients per interval
+
+
+@lru_cache(maxsize=16)
+def random_table(params: RoadParams, duration: float, seed: int) -> RandomTable:
+    """The random road of ``params``, ``duration`` (s) and ``seed``, synthesised once per
+    process: every run of a matrix or campaign with the same road shares it (the arrays are
+    shared: nothing may write to them). Bit for bit what the synthesis makes."""
+    speed = params.random_speed  # m/s
+    length = speed * (duration + 1.0) + 4.0 * params.grid_step  # m, margin of 1 s
+    z, z1, z2, dx = synthesize_profile(params, length, seed)
+    n_used = min(z.size, math.ceil(length / dx) + 2)
+    z, z1, z2 = z[:n_used], z1[:n_used], z2[:n_used]
+    x = np.arange(n_used) * dx
+    ramp_len = params.ramp_in * speed  # m
+    if ramp_len > 0.0:
+        z, z1, z2 = _ramped(x, z, z1, z2, ramp_len)
+    # Per interval, the quintic Hermite of (z, z', z'') at both ends as a polynomial in
+    # s = (x - x_i)/dx (Horner: about 20 flops per call); slope coefficients in m/s.
+    p0, p1 = z[:-1], z[1:]
+    m0, m1 = z1[:-1] * dx, z1[1:] * dx
+    c0, c1 = z2[:-1] * dx * dx, z2[1:] * dx * dx
+    dp = p1 - p0
+    a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
+    a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
+    a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
+    k = speed / dx  # d s / d t in 1/s
+    table = np.stack(
+        [p0, m0, 0.5 * c0, a3, a4, a5, k * m0, k * c0, 3.0 * k * a3, 4.0 * k * a4, 5.0 * k * a5],
+        axis=1,
+    )
+    return RandomTable(dx, (n_used - 1) * dx, x, z, np.ascontiguousarray(table))
+
+
+def _ramped(
+    x: FloatArray, z: FloatArray, z1: FloatArray, z2: FloatArray, ramp_len: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(z, z', z'') times the smootherstep ramp w(s) = 10s^3 - 15s^4 + 6s^5 over
+    ``ramp_len`` (w, w', w'' = 0 at both ends). Beyond the ramp w = 1 and w' = w'' = 0, so
+    the products are the profile itself: computed on the ramp's nodes only, bit for bit the
+    same wherever z', z'' are not zero (a zero could differ in its sign; then every node)."""
+    end = int(np.searchsorted(x, ramp_len, side="left"))  # x[end:] >= ramp_len: s = 1
+    if not (np.all(z1[end:] != 0.0) and np.all(z2[end:] != 0.0)):
+        end = x.size
+    s = np.minimum(x[:end] / ramp_len, 1.0)
+    w = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    w1 = 30.0 * s * s * (1.0 - s) ** 2 / ramp_len
+    w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / ramp_len**2
+    h, h1, h2 = z[:end], z1[:end], z2[:end]
+    out = z.copy(), z1.copy(), z2.copy()
+    out[0][:end] = w * h
+    out[1][:end] = w1 * h + w * h1
+    out[2][:end] = w2 * h + 2.0 * w1 * h1 + w * h2
+    return out
 
 
 def make_road(

@@ -40,14 +40,24 @@ class RerunOptions:
 
 
 class LiveLog:
-    """A plant process's rerun logging during the run, every 100 ticks, and only where it
-    cannot break the 1 kHz loop: lockstep, or when a live viewer was asked for (then its cost
-    shows in the late-tick counts, honestly). Used by the built-in and the FMU plant."""
+    """A plant process's rerun recording, used by the built-in and the FMU plant.
 
-    def __init__(self, rec: RunRecorder, feeder: Any, loop: Any, wall: Any, *, live: bool) -> None:
+    ``live``: the rows and the bus counters go out every 100 ticks during the run (a live
+    viewer; its cost shows in the tick rate and late-tick counts, honestly). ``defer``
+    (lockstep without a viewer): the tick loop only keeps a snapshot of the counters every
+    100 ticks (one small dict); the rows and those snapshots are logged at ``close``, after
+    the last tick, in the recorder's batches: the same recording, none of its cost on the
+    plant's hot path. Neither: the rows at ``close``, no counter timeline (real time)."""
+
+    def __init__(
+        self, rec: RunRecorder, feeder: Any, loop: Any, wall: Any, *, live: bool,
+        defer: bool = False,
+    ) -> None:  # fmt: skip
         self.rec, self.feeder, self.loop, self.wall, self.live = rec, feeder, loop, wall, live
+        self.defer = defer and not live
         self._logged = 0
         self._wire = WireSeries()  # the timed wire's timeline, if the loop has one
+        self._counters: list[tuple[int, int, dict[str, float]]] = []  # not live: for close
 
     def _events(self) -> None:
         for tick, text, level in self.loop.events[self._logged :]:
@@ -55,20 +65,27 @@ class LiveLog:
         self._logged = len(self.loop.events)
 
     def on_tick(self, k: int) -> None:
-        if (k + 1) % 100 or not self.live:
+        if (k + 1) % 100 or not (self.live or self.defer) or not self.rec.enabled:
             return
-        self.feeder.feed(self.loop.rows, wall_time=self.wall)
         h = self.loop.health
-        self.rec.bus(k, late_ticks=h.late_ticks, counters={
+        counters = {
             "stale_ticks": h.stale_ticks, "failsafe_ticks": h.failsafe_ticks,
             "actuator_errors": h.actuator_errors, "late_answers": h.late_answers,
             **(self._wire(link) if (link := getattr(self.loop, "link", None)) else {}),
-        })  # fmt: skip
+        }  # fmt: skip
+        if not self.live:
+            self._counters.append((k, h.late_ticks, counters))
+            return
+        self.feeder.feed(self.loop.rows, wall_time=self.wall)
+        self.rec.bus(k, late_ticks=h.late_ticks, counters=counters)
         self._events()
 
     def close(self) -> None:
-        """The rest of the record and the events, then the recording's footer."""
+        """The rest of the record, the counters and the events, then the recording's footer."""
         self.feeder.feed(self.loop.rows, wall_time=self.wall, final=True)
+        for k, late_ticks, counters in self._counters:
+            self.rec.bus(k, late_ticks=late_ticks, counters=counters)
+        self._counters.clear()
         self._events()
         self.rec.close()
 
@@ -111,9 +128,9 @@ def run_plant_process(
     feeder = TickFeeder(rec, PLANT_FIELDS, dt=scenario.dt, wall_time=realtime)
     report = TimingReport(mode=spec.mode, ticks_planned=loop.n_ticks)
     wall = report.wall_time if realtime else None
-    log = LiveLog(
-        rec, feeder, loop, wall, live=spec.mode == "lockstep" or rerun.connect is not None
-    )
+    # logged during the run only for a live viewer (then its cost shows, honestly)
+    live = rerun.connect is not None
+    log = LiveLog(rec, feeder, loop, wall, live=live, defer=spec.mode == "lockstep")
     chunk = max(1, round(CHUNK_S / scenario.dt))
     writer = RecordWriter(out.plant_record, PLANT_FIELDS, chunk) if out is not None else None
 

@@ -46,6 +46,8 @@ class TimingReport:
     ticks_planned: int
     ticks_run: int = 0
     wall_s: float = 0.0
+    #: CPU time of the plant process over its tick loop (every thread: rerun's too), s
+    cpu_s: float = 0.0
     overruns: int = 0
     interrupted: bool = False
     #: why the bus stopped working mid-run, if it did
@@ -63,6 +65,10 @@ class TimingReport:
             "ticks_run": self.ticks_run,
             "wall_s": round(self.wall_s, 6),
             "ticks_per_s": round(self.ticks_run / self.wall_s, 1) if self.wall_s > 0 else None,
+            "cpu_s": round(self.cpu_s, 6),
+            "cpu_us_per_tick": (
+                round(self.cpu_s / self.ticks_run * 1e6, 2) if self.ticks_run else None
+            ),
             "realtime_factor": (
                 round(self.ticks_run * loop.dt / self.wall_s, 4) if self.wall_s > 0 else None
             ),
@@ -163,6 +169,7 @@ def run_plant(
     lateness, latency, wall_time = rep.lateness_us, rep.latency_us, rep.wall_time
     send, recv, offer, perf = bus.send, bus.recv, loop.offer, time.perf_counter
     budget = REALTIME_ANSWER_BUDGET * dt
+    cpu0 = time.process_time()
     start = perf()
     # Epoch time from perf_counter without another clock read per tick (receive timestamps of
     # python-can messages are epoch seconds: kernel SO_TIMESTAMP on vcan, the server's on rigbus).
@@ -229,4 +236,5 @@ def run_plant(
         rep.bus_error = f"bus failed at tick {k}: {exc}"
     rep.ticks_run = len(loop.rows)
     rep.wall_s = perf() - start
+    rep.cpu_s = time.process_time() - cpu0
     return rep

@@ -1,0 +1,174 @@
+"""Lockstep throughput of ``rig launch`` against its ceiling, measured in one run.
+
+The ceiling is a prototype of the same loop with the cheapest transport there is: the plant's
+``run_plant`` and the ECU's ``run_ecu`` (the same ``PlantLoop`` and ``EcuCore`` code, the same
+wire model) in two processes joined by a Unix SEQPACKET socket pair, frames as raw bytes
+(4-byte ID, 1 flag byte, the payload), both pinned to the CPU ``rig launch --pin auto`` would
+choose. No server, no python-can client, no capture, no rerun, no records on disk.
+
+``rig launch`` runs with capture and rerun on (the default), and with ``--no-capture
+--no-rerun``. Each repeat runs every variant once, in turn (interleaved, so a noisy neighbour
+hits them alike); the figures are medians of the repeats and the ratio is rig / ceiling.
+Ticks/s are the plant's own (its tick loop only, start-up excluded). The load average is
+printed next to them. Usage: ``python tools/bench_lockstep.py [--duration S] [--repeats N]
+[--wire timed|ideal|both]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import socket
+import statistics
+import struct
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+
+from rig.comm.codec import Codec
+from rig.comm.dbc import load_dbc
+from rig.model.scenario import Scenario
+from rig.run.launcher import LaunchOptions, launch
+from rig.run.pinning import AUTO_CPU, pin, pin_cpu, release_cpu
+from rig.run.spec import WireSpec
+
+#: The prototype's packet: arbitration ID, flags (bit 0 extended, 1 FD, 2 BRS), then the data.
+PAIR_HEADER = struct.Struct("<IB")
+
+
+class PairBus:
+    """The least a loop needs of a bus: ``send`` and ``recv`` over one SEQPACKET socket."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        sock.setblocking(False)
+        self._poll = select.poll()
+        self._poll.register(sock, select.POLLIN)
+        self._buf = bytearray(80)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        flags = msg.is_extended_id | msg.is_fd << 1 | msg.bitrate_switch << 2
+        self.sock.send(PAIR_HEADER.pack(msg.arbitration_id, flags) + msg.data)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        try:
+            n = self.sock.recv_into(self._buf)
+        except BlockingIOError:
+            ms = -1 if timeout is None else max(0, int(timeout * 1000 + 0.999))
+            if not timeout or not self._poll.poll(ms):
+                return None
+            n = self.sock.recv_into(self._buf)
+        fid, flags = PAIR_HEADER.unpack_from(self._buf)
+        return can.Message(
+            timestamp=time.time(), arbitration_id=fid, is_extended_id=bool(flags & 1),
+            is_fd=bool(flags & 2), bitrate_switch=bool(flags & 4),
+            data=bytes(self._buf[PAIR_HEADER.size : n]),
+        )  # fmt: skip
+
+
+def ceiling(sc: Scenario, wire: WireSpec, cpu: int | None) -> float:
+    """Ticks/s of the socket-pair prototype (the plant's tick loop only)."""
+    from ecu.runtime import run_ecu
+    from rig.run.loop import PlantLoop
+    from rig.run.runner import run_plant
+    from rig.run.sim import make_ecu_core
+
+    db = load_dbc()
+    plant_end, ecu_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    pid = os.fork()
+    if pid == 0:  # the ECU
+        status = 1
+        try:
+            plant_end.close()
+            core = make_ecu_core(sc, Codec(db))
+            run_ecu(core, PairBus(ecu_end))  # type: ignore[arg-type]
+            status = 0
+        finally:
+            os._exit(status)
+    ecu_end.close()
+    pin(pid, cpu)
+    pin(os.getpid(), cpu)
+    try:
+        loop = PlantLoop(sc, Codec(db), wire=wire)
+        bus = PairBus(plant_end)
+        rep = run_plant(loop, bus)  # type: ignore[arg-type]
+    finally:
+        os.waitpid(pid, 0)
+        plant_end.close()
+        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    return rep.ticks_run / rep.wall_s
+
+
+#: CPU µs per tick of the plant and the ECU process in the rig's runs, per variant label.
+CPU: dict[str, list[tuple[float, float]]] = {}
+
+
+def rig(sc: Scenario, wire: WireSpec, folder: Path, *, recording: bool) -> float:
+    """Ticks/s of ``rig launch`` lockstep on rigbus (the plant's own figure); the plant's and
+    the ECU's CPU per tick go to ``CPU``."""
+    opts = LaunchOptions(
+        bus="rigbus", capture=recording, rerun=recording, progress=False, wire=wire, force=True
+    )
+    run = launch(sc, folder, opts)
+    if not run.healthy:
+        sys.exit(f"bench_lockstep: the run in {run.folder} is {run.verdict}: {run.problems}")
+    t = run.summary["timing"]
+    ecu = json.loads((run.folder / "ecu.json").read_text())
+    CPU.setdefault(f"{wire.kind} {recording}", []).append(
+        (t["cpu_us_per_tick"], ecu["cpu_s"] / t["ticks_run"] * 1e6)
+    )
+    return float(t["ticks_per_s"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated s per run")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--wire", choices=("timed", "ideal", "both"), default="both")
+    args = ap.parse_args()
+    sc = Scenario().replace(road="random", case="II", controller="qlf", duration=args.duration)
+    sc = sc.replace(impl="hil")
+    kinds = ("timed", "ideal") if args.wire == "both" else (args.wire,)
+    print(f"lockstep over rigbus vs a socket-pair ceiling: {sc.n_ticks} ticks per run, "
+          f"{args.repeats} interleaved repeats, medians; load average {os.getloadavg()}")  # fmt: skip
+    cpu = pin_cpu(AUTO_CPU)
+    release_cpu()
+    with tempfile.TemporaryDirectory(prefix="canrig-bench-") as tmp:
+        for kind in kinds:
+            wire = WireSpec(kind=kind)
+            variants: dict[str, Callable[[], float]] = {
+                "ceiling (socket pair, same loop)": lambda: ceiling(sc, wire, cpu),
+                "rig launch, capture + rerun": lambda: rig(
+                    sc, wire, Path(tmp) / "on", recording=True
+                ),
+                "rig launch, --no-capture --no-rerun": lambda: rig(
+                    sc, wire, Path(tmp) / "off", recording=False
+                ),
+            }
+            got: dict[str, list[float]] = {label: [] for label in variants}
+            for _ in range(args.repeats):
+                for label, run in variants.items():
+                    got[label].append(run())
+            top = statistics.median(got["ceiling (socket pair, same loop)"])
+            print(f"{kind} wire (load average {os.getloadavg()[0]:.2f}):")
+            for label, rates in got.items():
+                med = statistics.median(rates)
+                each = ", ".join(f"{r:.0f}" for r in rates)
+                print(f"  {label:38} {med:8.0f} ticks/s  ({each}); / ceiling {med / top:.2f}")
+            for recording in (True, False):
+                cpu = CPU.get(f"{kind} {recording}", [])
+                plant = statistics.median(c[0] for c in cpu)
+                ecu = statistics.median(c[1] for c in cpu)
+                what = "capture + rerun" if recording else "no capture, no rerun"
+                print(f"  CPU per tick, {what}: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
+    print(f"load average after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
