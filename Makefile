@@ -6,7 +6,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed-stamp
 SYSSTAMP := $(VENV)/.system-stamp
 
-.PHONY: setup demo test test-host test-socketcan lint bench report study clean
+.PHONY: setup demo test test-host test-socketcan lint bench bench-all report study clean
 
 setup: $(STAMP) $(SYSSTAMP)
 
@@ -36,7 +36,13 @@ lint: setup
 	$(BIN)/ruff format --check rig ecu tests tools
 	$(BIN)/mypy
 
+# The speed figures (lockstep vs its ceiling, offline hil/zoh, real time vs an empty paced
+# loop), each measured in one run with its load average: a few minutes; bench-all: every bench.
 bench: setup
+	for b in tools/bench_lockstep.py tools/bench_offline.py tools/bench_realtime.py; do \
+		$(BIN)/python $$b || exit 1; done
+
+bench-all: setup
 	for b in tools/bench*.py; do $(BIN)/python $$b || exit 1; done
 
 report: setup

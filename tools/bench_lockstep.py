@@ -17,7 +17,6 @@ printed next to them. Usage: ``python tools/bench_lockstep.py [--duration S] [--
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import select
 import socket
@@ -37,6 +36,12 @@ from rig.model.scenario import Scenario
 from rig.run.launcher import LaunchOptions, launch
 from rig.run.pinning import AUTO_CPU, pin, pin_cpu, release_cpu
 from rig.run.spec import WireSpec
+
+#: Targets (issue "Speed"): the full loop with capture and rerun on, and its ratio to the ceiling.
+TARGET_TICKS_S = 10_000
+TARGET_RATIO = 0.8
+CEILING = "ceiling (socket pair, same loop)"
+Runner = Callable[[], float]
 
 #: The prototype's packet: arbitration ID, flags (bit 0 extended, 1 FD, 2 BRS), then the data.
 PAIR_HEADER = struct.Struct("<IB")
@@ -119,11 +124,19 @@ def rig(sc: Scenario, wire: WireSpec, folder: Path, *, recording: bool) -> float
     if not run.healthy:
         sys.exit(f"bench_lockstep: the run in {run.folder} is {run.verdict}: {run.problems}")
     t = run.summary["timing"]
-    ecu = json.loads((run.folder / "ecu.json").read_text())
+    ecu = t["ecu"]  # the ECU's ecu.json
     CPU.setdefault(f"{wire.kind} {recording}", []).append(
         (t["cpu_us_per_tick"], ecu["cpu_s"] / t["ticks_run"] * 1e6)
     )
     return float(t["ticks_per_s"])
+
+
+def _variants(sc: Scenario, wire: WireSpec, cpu: int | None, tmp: Path) -> dict[str, Runner]:
+    return {
+        CEILING: lambda: ceiling(sc, wire, cpu),
+        "rig launch, capture + rerun": lambda: rig(sc, wire, tmp / "on", recording=True),
+        "rig launch, --no-capture --no-rerun": lambda: rig(sc, wire, tmp / "off", recording=False),
+    }
 
 
 def main() -> None:
@@ -135,39 +148,38 @@ def main() -> None:
     sc = Scenario().replace(road="random", case="II", controller="qlf", duration=args.duration)
     sc = sc.replace(impl="hil")
     kinds = ("timed", "ideal") if args.wire == "both" else (args.wire,)
-    print(f"lockstep over rigbus vs a socket-pair ceiling: {sc.n_ticks} ticks per run, "
-          f"{args.repeats} interleaved repeats, medians; load average {os.getloadavg()}")  # fmt: skip
+    print(
+        f"lockstep over rigbus vs a socket-pair ceiling: {sc.n_ticks} ticks per run, "
+        f"{args.repeats} interleaved repeats, medians; {_load()}"
+    )
     cpu = pin_cpu(AUTO_CPU)
     release_cpu()
     with tempfile.TemporaryDirectory(prefix="canrig-bench-") as tmp:
         for kind in kinds:
-            wire = WireSpec(kind=kind)
-            variants: dict[str, Callable[[], float]] = {
-                "ceiling (socket pair, same loop)": lambda: ceiling(sc, wire, cpu),
-                "rig launch, capture + rerun": lambda: rig(
-                    sc, wire, Path(tmp) / "on", recording=True
-                ),
-                "rig launch, --no-capture --no-rerun": lambda: rig(
-                    sc, wire, Path(tmp) / "off", recording=False
-                ),
-            }
+            variants = _variants(sc, WireSpec(kind=kind), cpu, Path(tmp))
             got: dict[str, list[float]] = {label: [] for label in variants}
             for _ in range(args.repeats):
                 for label, run in variants.items():
                     got[label].append(run())
-            top = statistics.median(got["ceiling (socket pair, same loop)"])
-            print(f"{kind} wire (load average {os.getloadavg()[0]:.2f}):")
+            top = statistics.median(got[CEILING])
+            print(f"{kind} wire ({_load()}):")
             for label, rates in got.items():
                 med = statistics.median(rates)
                 each = ", ".join(f"{r:.0f}" for r in rates)
                 print(f"  {label:38} {med:8.0f} ticks/s  ({each}); / ceiling {med / top:.2f}")
             for recording in (True, False):
-                cpu = CPU.get(f"{kind} {recording}", [])
-                plant = statistics.median(c[0] for c in cpu)
-                ecu = statistics.median(c[1] for c in cpu)
+                cpu_us = CPU.get(f"{kind} {recording}", [])
+                plant = statistics.median(c[0] for c in cpu_us)
+                ecu = statistics.median(c[1] for c in cpu_us)
                 what = "capture + rerun" if recording else "no capture, no rerun"
                 print(f"  CPU per tick, {what}: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
-    print(f"load average after: {os.getloadavg()}")
+    print(f"targets: >= {TARGET_TICKS_S:,} ticks/s with capture + rerun, >= {TARGET_RATIO} of the "
+          f"ceiling; {_load()}")  # fmt: skip
+
+
+def _load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} CPUs"
 
 
 if __name__ == "__main__":

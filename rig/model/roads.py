@@ -263,7 +263,7 @@ def random_table(params: RoadParams, duration: float, seed: int) -> RandomTable:
     z, z1, z2, dx = synthesize_profile(params, length, seed)
     n_used = min(z.size, math.ceil(length / dx) + 2)
     z, z1, z2 = z[:n_used], z1[:n_used], z2[:n_used]
-    x = np.arange(n_used) * dx
+    x: FloatArray = np.arange(n_used, dtype=np.float64) * dx
     ramp_len = params.ramp_in * speed  # m
     if ramp_len > 0.0:
         z, z1, z2 = _ramped(x, z, z1, z2, ramp_len)
