@@ -149,9 +149,10 @@ def test_random_road_knows_its_length_and_scenario_seed() -> None:
         make_road(P, V)
 
 
-def test_random_road_ramp_on_its_nodes_only_is_the_whole_ramp_bit_for_bit() -> None:
-    """The ramp applied to the ramp's nodes only (w = 1 beyond) gives the same bits as the
-    smootherstep formula over every node (the table the plant and the simulators read)."""
+def test_random_road_table_is_the_array_formulas_bit_for_bit() -> None:
+    """The ramp applied to the ramp's nodes only (w = 1 beyond) and the compiled Hermite
+    table give the same bits as the smootherstep and table formulas as numpy array
+    expressions over every node (the table the plant and the simulators read)."""
     sc = Scenario().replace(road="random", duration=4.0, seed=5)
     rp = sc.road_params
     length = rp.random_speed * (sc.duration + 1.0) + 4.0 * rp.grid_step
@@ -168,8 +169,18 @@ def test_random_road_ramp_on_its_nodes_only_is_the_whole_ramp_bit_for_bit() -> N
     got = random_table(rp, sc.duration, sc.seed)
     assert ramp_len > 10 * dx and x[-1] > 2 * ramp_len  # the ramp is a part of the road
     assert got.z.tobytes() == want.tobytes()
-    p0 = got.table[:, 0]
-    m0 = got.table[:, 1]
-    assert p0.tobytes() == want[:-1].tobytes()
-    assert m0.tobytes() == ((w1 * z + w * z1)[:-1] * dx).tobytes()
+    w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / ramp_len**2
+    zz, zz1, zz2 = want, w1 * z + w * z1, w2 * z + 2.0 * w1 * z1 + w * z2
+    # the quintic Hermite table as numpy array expressions (the compiled kernel's oracle)
+    p0, p1 = zz[:-1], zz[1:]
+    m0, m1 = zz1[:-1] * dx, zz1[1:] * dx
+    c0, c1 = zz2[:-1] * dx * dx, zz2[1:] * dx * dx
+    dp = p1 - p0
+    a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
+    a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
+    a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
+    k = rp.random_speed / dx
+    columns = [p0, m0, 0.5 * c0, a3, a4, a5, k * m0, k * c0, 3.0 * k * a3, 4.0 * k * a4]
+    columns.append(5.0 * k * a5)
+    assert got.table.tobytes() == np.stack(columns, axis=1).tobytes()
     assert random_table(rp, sc.duration, sc.seed) is got  # synthesised once per process

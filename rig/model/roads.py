@@ -186,16 +186,23 @@ def synthesize_profile(
     n_pts = 1 << max(10, math.ceil(math.log2(length / dx + 2.0)))  # power of 2, covers length
     dn = 1.0 / (n_pts * dx)  # 1/m, frequency resolution
     n = np.arange(n_pts // 2 + 1) * dn
-    band = (n >= params.n_min) & (n <= params.n_max)
-    gq = np.zeros_like(n)
-    gq[band] = params.gq_n0 * (n[band] / params.n0) ** (-params.waviness)
-    amp = np.sqrt(2.0 * gq * dn)  # m, cosine amplitude of each spectral line
+    lo, hi = np.searchsorted(n, params.n_min), np.searchsorted(n, params.n_max, side="right")
+    band = slice(int(lo), int(hi))  # n_min <= n <= n_max: the lines with power
     phase = np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi, n.size)
-    spec = 0.5 * n_pts * amp * np.exp(1j * phase)  # irfft scaling: z = sum amp cos(...)
-    jw = 2j * math.pi * n
-    z = np.fft.irfft(spec, n=n_pts)
-    slope = np.fft.irfft(jw * spec, n=n_pts)
-    curv = np.fft.irfft(jw * jw * spec, n=n_pts)
+    nb = n[band]
+    amp = np.sqrt(2.0 * (params.gq_n0 * (nb / params.n0) ** (-params.waviness)) * dn)  # m
+    # irfft scaling: z = sum amp cos(...). Only the band's lines are computed; outside it the
+    # spectra are +0 where amp = 0 made signed zeros: a zero term changes no sum, so the
+    # profile has the same bits (an output of exactly 0 could differ in its sign alone)
+    spec = np.zeros(n.size, dtype=complex)
+    spec[band] = 0.5 * n_pts * amp * np.exp(1j * phase[band])
+    jw = 2j * math.pi * nb
+    line = spec[band]
+    spectra = np.zeros((3, n.size), dtype=complex)
+    spectra[0] = spec
+    spectra[1, band] = jw * line
+    spectra[2, band] = jw * jw * line
+    z, slope, curv = (np.fft.irfft(s, n=n_pts) for s in spectra)
     return z, slope, curv, dx
 
 
@@ -267,21 +274,31 @@ def random_table(params: RoadParams, duration: float, seed: int) -> RandomTable:
     ramp_len = params.ramp_in * speed  # m
     if ramp_len > 0.0:
         z, z1, z2 = _ramped(x, z, z1, z2, ramp_len)
-    # Per interval, the quintic Hermite of (z, z', z'') at both ends as a polynomial in
-    # s = (x - x_i)/dx (Horner: about 20 flops per call); slope coefficients in m/s.
-    p0, p1 = z[:-1], z[1:]
-    m0, m1 = z1[:-1] * dx, z1[1:] * dx
-    c0, c1 = z2[:-1] * dx * dx, z2[1:] * dx * dx
-    dp = p1 - p0
-    a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
-    a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
-    a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
-    k = speed / dx  # d s / d t in 1/s
-    table = np.stack(
-        [p0, m0, 0.5 * c0, a3, a4, a5, k * m0, k * c0, 3.0 * k * a3, 4.0 * k * a4, 5.0 * k * a5],
-        axis=1,
-    )
-    return RandomTable(dx, (n_used - 1) * dx, x, z, np.ascontiguousarray(table))
+    table = np.empty((n_used - 1, TABLE_COLUMNS))
+    hermite_table(z, z1, z2, dx, speed / dx, table)
+    return RandomTable(dx, (n_used - 1) * dx, x, z, table)
+
+
+@jit
+def hermite_table(
+    z: FloatArray, z1: FloatArray, z2: FloatArray, dx: float, k: float, table: FloatArray
+) -> None:
+    """Per interval, the quintic Hermite of (z, z', z'') at both ends as a polynomial in
+    s = (x - x_i)/dx (Horner: about 20 flops per call), and its slope's coefficients in m/s
+    (``k``: nodes per second); one row of ``table`` per interval. Each column is the numpy
+    expression it replaces, operation for operation (tests/test_roads.py checks the bits)."""
+    for i in range(table.shape[0]):
+        p0, p1 = z[i], z[i + 1]
+        m0, m1 = z1[i] * dx, z1[i + 1] * dx
+        c0, c1 = z2[i] * dx * dx, z2[i + 1] * dx * dx
+        dp = p1 - p0
+        a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
+        a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
+        a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
+        row = table[i]
+        row[0], row[1], row[2], row[3], row[4], row[5] = p0, m0, 0.5 * c0, a3, a4, a5
+        row[6], row[7] = k * m0, k * c0
+        row[8], row[9], row[10] = 3.0 * k * a3, 4.0 * k * a4, 5.0 * k * a5
 
 
 def _ramped(
