@@ -6,11 +6,13 @@ wire model) in two processes joined by a Unix SEQPACKET socket pair, frames as r
 (4-byte ID, 1 flag byte, the payload), both pinned to the CPU ``rig launch --pin auto`` would
 choose. No server, no python-can client, no capture, no rerun, no records on disk.
 
-``rig launch`` runs with capture and rerun on (the default), and with ``--no-capture
---no-rerun``. Each repeat runs every variant once, in turn (interleaved, so a noisy neighbour
-hits them alike); the figures are medians of the repeats and the ratio is rig / ceiling.
-Ticks/s are the plant's own (its tick loop only, start-up excluded). The load average is
-printed next to them. Usage: ``python tools/bench_lockstep.py [--duration S] [--repeats N]
+``rig launch`` runs with capture and rerun on (the default), with the capture only, and with
+``--no-capture --no-rerun``: the differences are the capture's and the rerun recording's
+parts. Each repeat runs every variant once, in turn (interleaved, so a noisy neighbour hits
+them alike); the figures are medians of the repeats and the ratio is rig / ceiling. Ticks/s
+are the plant's own (its tick loop only, start-up excluded); CPU per tick is each process's
+loop (``timing.cpu_us_per_tick``, ``ecu.json`` ``cpu_s``). The load average is printed next
+to them. Usage: ``python tools/bench_lockstep.py [--duration S] [--repeats N]
 [--wire timed|ideal|both]``.
 """
 
@@ -110,22 +112,27 @@ def ceiling(sc: Scenario, wire: WireSpec, cpu: int | None) -> float:
     return rep.ticks_run / rep.wall_s
 
 
-#: CPU µs per tick of the plant and the ECU process in the rig's runs, per variant label.
+CPU_LABELS = {
+    (True, True): "capture + rerun",
+    (True, False): "capture only",
+    (False, False): "neither",
+}
+#: CPU µs per tick of the plant and the ECU process in the rig's runs, per variant.
 CPU: dict[str, list[tuple[float, float]]] = {}
 
 
-def rig(sc: Scenario, wire: WireSpec, folder: Path, *, recording: bool) -> float:
+def rig(sc: Scenario, wire: WireSpec, folder: Path, *, capture: bool, rerun: bool = False) -> float:
     """Ticks/s of ``rig launch`` lockstep on rigbus (the plant's own figure); the plant's and
     the ECU's CPU per tick go to ``CPU``."""
     opts = LaunchOptions(
-        bus="rigbus", capture=recording, rerun=recording, progress=False, wire=wire, force=True
+        bus="rigbus", capture=capture, rerun=rerun, progress=False, wire=wire, force=True
     )
     run = launch(sc, folder, opts)
     if not run.healthy:
         sys.exit(f"bench_lockstep: the run in {run.folder} is {run.verdict}: {run.problems}")
     t = run.summary["timing"]
     ecu = t["ecu"]  # the ECU's ecu.json
-    CPU.setdefault(f"{wire.kind} {recording}", []).append(
+    CPU.setdefault(f"{wire.kind} {capture} {rerun}", []).append(
         (t["cpu_us_per_tick"], ecu["cpu_s"] / t["ticks_run"] * 1e6)
     )
     return float(t["ticks_per_s"])
@@ -134,8 +141,13 @@ def rig(sc: Scenario, wire: WireSpec, folder: Path, *, recording: bool) -> float
 def _variants(sc: Scenario, wire: WireSpec, cpu: int | None, tmp: Path) -> dict[str, Runner]:
     return {
         CEILING: lambda: ceiling(sc, wire, cpu),
-        "rig launch, capture + rerun": lambda: rig(sc, wire, tmp / "on", recording=True),
-        "rig launch, --no-capture --no-rerun": lambda: rig(sc, wire, tmp / "off", recording=False),
+        "rig launch, capture + rerun": lambda: rig(sc, wire, tmp / "on", capture=True, rerun=True),
+        "rig launch, capture, --no-rerun": lambda: rig(
+            sc, wire, tmp / "c", capture=True, rerun=False
+        ),
+        "rig launch, --no-capture --no-rerun": lambda: rig(
+            sc, wire, tmp / "off", capture=False, rerun=False
+        ),
     }
 
 
@@ -167,11 +179,10 @@ def main() -> None:
                 med = statistics.median(rates)
                 each = ", ".join(f"{r:.0f}" for r in rates)
                 print(f"  {label:38} {med:8.0f} ticks/s  ({each}); / ceiling {med / top:.2f}")
-            for recording in (True, False):
-                cpu_us = CPU.get(f"{kind} {recording}", [])
+            for (capture, rerun), what in CPU_LABELS.items():
+                cpu_us = CPU.get(f"{kind} {capture} {rerun}", [])
                 plant = statistics.median(c[0] for c in cpu_us)
                 ecu = statistics.median(c[1] for c in cpu_us)
-                what = "capture + rerun" if recording else "no capture, no rerun"
                 print(f"  CPU per tick, {what}: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
     print(f"targets: >= {TARGET_TICKS_S:,} ticks/s with capture + rerun, >= {TARGET_RATIO} of the "
           f"ceiling; {_load()}")  # fmt: skip
