@@ -24,8 +24,9 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from functools import partial
 
-from rig.model.roads import make_road
+from rig.model.roads import make_road, random_table
 from rig.model.scenario import Scenario
 from rig.run import sim
 
@@ -73,6 +74,17 @@ def loadavg() -> str:
     return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} CPUs"
 
 
+def simulate_fresh(sc: Scenario) -> object:
+    """``sim.simulate`` with the random road synthesised afresh (``roads.random_table``)."""
+    random_table.cache_clear()
+    return sim.simulate(sc)
+
+
+def fresh_road(sc: Scenario) -> object:
+    random_table.cache_clear()
+    return make_road(sc)
+
+
 def cpu_per_sim_s(fn: Callable[[], object], duration: float) -> float:
     t0 = time.process_time()
     fn()
@@ -110,15 +122,19 @@ def main() -> int:
                 fast = scen(impl, road, args.duration)
                 slow = scen(impl, road, args.objects_duration)
                 runs: list[tuple[str, Callable[[], object], float]] = [
-                    (f"compiled/{impl}/{road}", lambda sc=fast: sim.simulate(sc), fast.duration),
+                    # the random road synthesised afresh, as a one-off ``rig sim`` does
+                    (f"compiled/{impl}/{road}", partial(simulate_fresh, fast), fast.duration),
                     (
                         f"objects/{impl}/{road}",
-                        lambda sc=slow, f=objects[impl]: f(sc),
+                        partial(objects[impl], slow),
                         slow.duration,
                     ),
                 ]
                 if road == "random":  # the profile synthesis (numpy, once per run) inside it
-                    runs.append(("road/random", lambda sc=fast: make_road(sc), fast.duration))
+                    runs.append(("road/random", partial(fresh_road, fast), fast.duration))
+                    # later runs of a process with the same road (a matrix, a campaign)
+                    cached = f"cached/{impl}/random"
+                    runs.append((cached, partial(sim.simulate, fast), fast.duration))
                 for key, fn, d in runs:
                     best[key] = min(best.get(key, float("inf")), cpu_per_sim_s(fn, d))
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
@@ -142,8 +158,10 @@ def main() -> int:
             else:
                 ok &= c * 1e3 <= ZOH_TARGET_MS
     print(
-        f"    of which the random road's synthesis (numpy, once per run, not the tick loop): "
-        f"{best['road/random'] * 1e3:.3f} ms per simulated second"
+        f"    of which the random road's synthesis (once per road and process, not the tick "
+        f"loop): {best['road/random'] * 1e3:.3f} ms per simulated second; with the road "
+        f"already made (the next runs of a matrix or campaign): hil "
+        f"{best['cached/hil/random'] * 1e3:.3f} ms, zoh {best['cached/zoh/random'] * 1e3:.3f} ms"
     )
     hil_min = min(1000.0 / best[f"compiled/hil/{r}"] for r in ROADS)
     zoh_max = max(best[f"compiled/zoh/{r}"] * 1e3 for r in ROADS)
