@@ -10,7 +10,7 @@ from scipy.signal import welch
 
 from rig.errors import RigError
 from rig.model.params import ISO8608_GQ_N0, RoadParams, VehicleParams
-from rig.model.roads import RandomRoad, make_road
+from rig.model.roads import RandomRoad, make_road, random_table, synthesize_profile
 from rig.model.scenario import Scenario
 
 V = VehicleParams()
@@ -147,3 +147,40 @@ def test_random_road_knows_its_length_and_scenario_seed() -> None:
     assert r7.at(1.5) == _random(RoadParams(seed=7), 2.0).at(1.5)
     with pytest.raises(RigError, match="kind"):
         make_road(P, V)
+
+
+def test_random_road_table_is_the_array_formulas_bit_for_bit() -> None:
+    """The ramp applied to the ramp's nodes only (w = 1 beyond) and the compiled Hermite
+    table give the same bits as the smootherstep and table formulas as numpy array
+    expressions over every node (the table the plant and the simulators read)."""
+    sc = Scenario().replace(road="random", duration=4.0, seed=5)
+    rp = sc.road_params
+    length = rp.random_speed * (sc.duration + 1.0) + 4.0 * rp.grid_step
+    z, z1, z2, dx = synthesize_profile(rp, length, sc.seed)
+    n = min(z.size, math.ceil(length / dx) + 2)
+    z, z1, z2 = z[:n], z1[:n], z2[:n]
+    x = np.arange(n) * dx
+    ramp_len = rp.ramp_in * rp.random_speed
+    s = np.minimum(x / ramp_len, 1.0)  # the formula over every node
+    w = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    w1 = 30.0 * s * s * (1.0 - s) ** 2 / ramp_len
+    want = w * z
+    random_table.cache_clear()
+    got = random_table(rp, sc.duration, sc.seed)
+    assert ramp_len > 10 * dx and x[-1] > 2 * ramp_len  # the ramp is a part of the road
+    assert got.z.tobytes() == want.tobytes()
+    w2 = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / ramp_len**2
+    zz, zz1, zz2 = want, w1 * z + w * z1, w2 * z + 2.0 * w1 * z1 + w * z2
+    # the quintic Hermite table as numpy array expressions (the compiled kernel's oracle)
+    p0, p1 = zz[:-1], zz[1:]
+    m0, m1 = zz1[:-1] * dx, zz1[1:] * dx
+    c0, c1 = zz2[:-1] * dx * dx, zz2[1:] * dx * dx
+    dp = p1 - p0
+    a3 = 10.0 * dp - 6.0 * m0 - 4.0 * m1 - 1.5 * c0 + 0.5 * c1
+    a4 = -15.0 * dp + 8.0 * m0 + 7.0 * m1 + 1.5 * c0 - c1
+    a5 = 6.0 * dp - 3.0 * m0 - 3.0 * m1 - 0.5 * c0 + 0.5 * c1
+    k = rp.random_speed / dx
+    columns = [p0, m0, 0.5 * c0, a3, a4, a5, k * m0, k * c0, 3.0 * k * a3, 4.0 * k * a4]
+    columns.append(5.0 * k * a5)
+    assert got.table.tobytes() == np.stack(columns, axis=1).tobytes()
+    assert random_table(rp, sc.duration, sc.seed) is got  # synthesised once per process
