@@ -45,6 +45,10 @@ def server(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[BusServer
         yield srv
 
 
+#: Slow enough that a frame outlasts a host stall (see ``slow_server``).
+SLOW_BITRATE = 250
+
+
 @contextlib.contextmanager
 def _slow(tmp_path: Path, rate: int, txqueuelen: int = 10) -> Iterator[BusServer]:
     with serving(
@@ -55,10 +59,10 @@ def _slow(tmp_path: Path, rate: int, txqueuelen: int = 10) -> Iterator[BusServer
 
 @pytest.fixture
 def slow_server(tmp_path: Path) -> Iterator[BusServer]:
-    """1 kbit/s: a classic 8-byte frame holds the bus for ~0.1 s, so frames sent one after the
-    other by the test are all pending before the first one ends (a host stall of the vCPU is
-    shorter than that, docs/machine.md)."""
-    with _slow(tmp_path, 1000) as srv:
+    """250 bit/s: a classic 8-byte frame holds the bus for ~0.5 s, so frames sent one after the
+    other by the test are all pending before the first one ends (the host stalls these vCPUs
+    for up to 230 ms, docs/machine.md; at 1 kbit/s a stall let the first frame end)."""
+    with _slow(tmp_path, SLOW_BITRATE) as srv:
         yield srv
 
 
@@ -129,11 +133,11 @@ def test_pending_frames_arbitrate_lowest_id_first(slow_server: BusServer) -> Non
 
 def test_full_transmit_queue_refuses_with_enobufs_on_a_later_send(tmp_path: Path) -> None:
     """txqueuelen 3: the mailbox and 3 queued frames are taken at once (the first frame holds
-    the 1 kbit/s bus ~0.1 s), so of a burst of 7 only the first 4 go out. The sender learns of
+    the 250 bit/s bus ~0.5 s), so of a burst of 7 only the first 4 go out. The sender learns of
     a refusal on a later send (can.CanOperationError, errno ENOBUFS; that frame is not sent),
     each refusal is counted, and only the 4 taken frames reach the other node."""
     with (
-        _slow(tmp_path, 1000, txqueuelen=3) as srv,
+        _slow(tmp_path, SLOW_BITRATE, txqueuelen=3) as srv,
         can.Bus(interface="rigbus", channel=str(srv.path)) as tx,
         can.Bus(interface="rigbus", channel=str(srv.path)) as rx,
     ):

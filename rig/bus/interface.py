@@ -2,6 +2,10 @@
 
 A thin client of ``rig bus``: one socket, one packet per frame, timestamps from the server.
 ``fileno()`` is the socket, so selectors and python-can's asyncio Notifier wait on it directly.
+
+Long module: one ``BusABC`` class (connect and hello, owner check, the lockstep receive path
+with its precompiled filters, send with the timed wire's refusals); every part works on the
+one socket and its read-ahead queue.
 """
 
 from __future__ import annotations
