@@ -6,6 +6,7 @@ A thin client of ``rig bus``: one socket, one packet per frame, timestamps from 
 
 from __future__ import annotations
 
+import array
 import contextlib
 import os
 import select
@@ -39,6 +40,13 @@ class RigBus(BusABC):
 
     A Unix socket must sit in a directory only its user can write, and the server must run
     as the same user (``SO_PEERCRED``): another user's server is refused, not talked to.
+
+    .. attribute:: dropped
+
+        Frames the server dropped for this bus because it read too slowly (its queue was
+        full), in total since it connected: ``SO_RXQ_OVFL`` of a vcan socket. The server
+        says it before the next frame it can deliver, so after a ``recv`` it counts every
+        drop before that frame (``rig dump`` prints candump's DROPCOUNT line from it).
     """
 
     def __init__(
@@ -71,6 +79,9 @@ class RigBus(BusABC):
         self._stream = self.address.path is None
         self._buf = bytearray(p.MAX_PACKET + 1)
         self._inbuf = bytearray()
+        self.dropped = 0
+        self._replies: list[bytes] = []  # T_RECORD answers read while waiting for frames
+        self._held: list[bytes] = []  # frames read while waiting for a T_RECORD answer
         self._sock = self._connect(connect_timeout)
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
@@ -118,7 +129,7 @@ class RigBus(BusABC):
             ) from exc
         try:
             ptype, *_ = p.HEADER.unpack_from(welcome)
-            magic, version, status, _cid = p.WELCOME_BODY.unpack_from(welcome, p.HEADER_SIZE)
+            magic, version, status, cid = p.WELCOME_BODY.unpack_from(welcome, p.HEADER_SIZE)
         except Exception as exc:
             sock.close()
             raise can.CanInitializationError(f"{addr} is not a rigbus server") from exc
@@ -139,6 +150,8 @@ class RigBus(BusABC):
                 f" {p.PROTOCOL_VERSION}; restart the server from this installation (`rig bus`)"
             )
         sock.setblocking(False)
+        #: the server's number for this connection (its log and capture stats say ``#N``)
+        self.client_id = int(cid)
         return sock
 
     @staticmethod
@@ -193,10 +206,70 @@ class RigBus(BusABC):
     # --- receive -------------------------------------------------------------------------
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        packet = self._read_packet(timeout)
-        if packet is None or packet[0] != p.T_FRAME:
+        packet = self._held.pop(0) if self._held else self._read_packet(timeout)
+        if packet is None:
+            return None, False
+        if packet[0] != p.T_FRAME:
+            self._control(packet)
             return None, False
         return p.decode_message(packet, self.channel), False
+
+    def _control(self, packet: bytes | memoryview) -> None:
+        """A packet from the server that is no frame: a drop notice or a T_RECORD answer."""
+        if packet[0] == p.T_DROPS and len(packet) >= p.HEADER_SIZE + p.DROPS_BODY.size:
+            _since, total = p.DROPS_BODY.unpack_from(packet, p.HEADER_SIZE)
+            self.dropped = int(total)
+        elif packet[0] == p.T_RECORD:
+            self._replies.append(bytes(packet))
+
+    # --- the server's capture (docs/bus.md, "The server's capture") ---------------------
+
+    def record(self, capture: int, iface: str, stats: int | None = None,
+               timeout: float = 2.0) -> None:  # fmt: skip
+        """Ask the server to write every frame it fans out, candump ``-L`` with ``iface`` as
+        the interface name, to the open descriptor ``capture`` (and its client counters as
+        JSON to ``stats``); the server holds duplicates until ``stop_recording`` or until this
+        bus disconnects. Returns once the server records; CanOperationError if it refuses."""
+        if self._stream:
+            raise can.CanOperationError("recording needs a Unix socket rigbus, not TCP")
+        fds = [capture] if stats is None else [capture, stats]
+        packet = p.encode_packet(p.T_RECORD, iface.encode())
+        rights = [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", fds).tobytes())]
+        try:
+            self._sock.sendmsg([packet], rights)
+        except BlockingIOError:
+            self._wait(timeout, select.POLLOUT)
+            self._sock.sendmsg([packet], rights)
+        except OSError as exc:
+            raise self._lost(exc) from exc
+        self._await_record(timeout)
+
+    def stop_recording(self, timeout: float = 5.0) -> None:
+        """End this bus's recording; returns once the server wrote and closed the files."""
+        self._send_packet(p.encode_packet(p.T_RECORD), timeout)
+        self._await_record(timeout)
+
+    def _await_record(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not self._replies:
+            left = deadline - time.monotonic()
+            packet = self._read_packet(max(0.0, left)) if left > 0 else None
+            if packet is None:
+                if left <= 0:
+                    raise can.CanOperationError(
+                        f"rigbus server at {self.address} did not answer the record request"
+                        f" within {timeout:g} s"
+                    )
+                continue
+            if packet[0] == p.T_FRAME:
+                self._held.append(bytes(packet))
+            else:
+                self._control(packet)
+        reply = self._replies.pop(0)
+        (status,) = p.RECORD_BODY.unpack_from(reply, p.HEADER_SIZE)
+        if status != p.RECORD_OK:
+            why = reply[p.HEADER_SIZE + p.RECORD_BODY.size :].decode(errors="replace")
+            raise can.CanOperationError(f"rigbus server at {self.address} refused: {why}")
 
     def _read_packet(self, timeout: float | None) -> bytes | memoryview | None:
         if self._stream:

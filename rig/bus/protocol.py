@@ -26,7 +26,7 @@ import can
 from rig.errors import RigError
 
 #: Bumped on any incompatible change of the wire format; the hello carries it.
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: T_RECORD (the server writes the capture), T_DROPS
 MAGIC = b"RIGB"
 DEFAULT_CHANNEL = "rigbus0"
 SOCKET_SUFFIX = ".sock"
@@ -41,6 +41,12 @@ MAX_PACKET = HEADER_SIZE + MAX_PAYLOAD
 T_HELLO = 1  # client -> server: HELLO_BODY; server -> client: WELCOME_BODY
 T_FRAME = 2
 T_FILTERS = 3  # client -> server: n * FILTER_ITEM (n == 0: deliver everything)
+#: client -> server: the interface name of the capture lines, with 1 or 2 open file descriptors
+#: (SCM_RIGHTS: the capture, then its client stats file); an empty one stops recording.
+#: server -> client: RECORD_BODY status, then a reason (docs/bus.md, "The server's capture").
+T_RECORD = 4
+#: server -> client, before the first frame it delivers after dropping some: DROPS_BODY
+T_DROPS = 5
 
 # frame flags
 F_EXTENDED = 0x01
@@ -68,6 +74,14 @@ TOKEN_FILE_ENV = "CANRIG_BUS_TOKEN_FILE"
 #: 16 bytes: 128 bits if random (e.g. ``python -c "import secrets; print(secrets.token_hex())"``)
 MIN_TOKEN = 16
 MAX_TOKEN = MAX_PAYLOAD - HELLO_BODY.size
+
+RECORD_BODY = struct.Struct("<H")  # status; then the reason (utf-8) when not RECORD_OK
+RECORD_OK = 0
+RECORD_REFUSED = 1
+#: file descriptors a T_RECORD may carry (the capture and its stats file)
+RECORD_MAX_FDS = 2
+#: dropped since the last notice, the client's total (like SO_RXQ_OVFL: u32, wrapping)
+DROPS_BODY = struct.Struct("<II")
 
 FILTER_ITEM = struct.Struct("<IIB")  # can_id, can_mask, extended (0 any, 1 standard, 2 extended)
 MAX_SERVER_FILTERS = MAX_PAYLOAD // FILTER_ITEM.size
@@ -163,6 +177,15 @@ def encode_hello(
 
 def encode_welcome(status: int, client_id: int) -> bytes:
     return encode_packet(T_HELLO, WELCOME_BODY.pack(MAGIC, PROTOCOL_VERSION, status, client_id))
+
+
+def encode_drops(since_last: int, total: int) -> bytes:
+    return encode_packet(T_DROPS, DROPS_BODY.pack(since_last & 0xFFFFFFFF, total & 0xFFFFFFFF))
+
+
+def encode_record_reply(status: int, reason: str = "") -> bytes:
+    body = RECORD_BODY.pack(status) + reason.encode()[: MAX_PAYLOAD - RECORD_BODY.size]
+    return encode_packet(T_RECORD, body)
 
 
 def to_server_filters(filters: can.typechecking.CanFilters | None) -> list[ServerFilter] | None:
@@ -330,6 +353,16 @@ def peer_uid(sock: socket.socket) -> int | None:
     creds = sock.getsockopt(socket.SOL_SOCKET, peercred, struct.calcsize("3i"))
     _pid, uid, _gid = struct.unpack("3i", creds)
     return int(uid)
+
+
+def peer_pid(sock: socket.socket) -> int | None:
+    """The pid of the process at the other end of a Unix socket (SO_PEERCRED), if known."""
+    peercred = getattr(socket, "SO_PEERCRED", None)
+    if peercred is None or sock.family != socket.AF_UNIX:
+        return None
+    creds = sock.getsockopt(socket.SOL_SOCKET, peercred, struct.calcsize("3i"))
+    pid, _uid, _gid = struct.unpack("3i", creds)
+    return int(pid) or None
 
 
 def load_token(

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.bus import protocol as p
+from rig.bus.capture_writer import ClientRow, Recorders
 from rig.errors import RigError
 
 LOG = logging.getLogger(__name__)
@@ -119,6 +120,9 @@ class _Client:
     hello_deadline: float = 0.0  # time.monotonic() by which its hello must have come
     drops: int = 0
     frames_in: int = 0
+    drops_told: int = 0  # the total its last T_DROPS said
+    pid: int | None = None  # SO_PEERCRED (Unix clients): names it in capture stats
+    cid: int = 0
 
 
 class _BadPacket(Exception):
@@ -191,6 +195,10 @@ class BusServer:
         self._last_ts = 0.0
         self._next_id = 1
         self._buf = bytearray(p.MAX_PACKET + 1)
+        #: recordings asked for with T_RECORD (rig.bus.capture_writer)
+        self.recorders = Recorders(self._client_rows)
+        self._fds: list[int] = []  # descriptors that came with the packet being handled
+        self._ancsize = socket.CMSG_SPACE(p.RECORD_MAX_FDS * 4)
 
     # --- setup ---------------------------------------------------------------------------
 
@@ -308,6 +316,7 @@ class BusServer:
                     if self._dead:
                         self._reap()
                 self._expire(time.monotonic())
+                self.recorders.tick(time.monotonic())
                 if self._all:
                     idle_since = None
                 elif idle_since is None:
@@ -319,6 +328,7 @@ class BusServer:
 
     def close(self) -> None:
         """Disconnect everyone, remove the socket file, release the lock (idempotent)."""
+        self.recorders.close()
         for client in list(self._all):
             self._drop(client)
         for sock in self._listeners:
@@ -343,6 +353,8 @@ class BusServer:
             yield max(0.0, self._pending[0].hello_deadline - now)
         if self._accept_paused_until is not None:
             yield max(0.0, self._accept_paused_until - now)
+        if (flush := self.recorders.due()) is not None:
+            yield max(0.0, flush - now)
 
     def _expire(self, now: float) -> None:
         """Close connections whose hello is overdue; resume accepting after a pause."""
@@ -415,7 +427,10 @@ class BusServer:
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             name = f"#{self._next_id}" + (f" tcp {addr[0]}:{addr[1]}" if stream else "")
             self._next_id += 1
-            client = _Client(sock=sock, name=name, stream=stream)
+            client = _Client(sock=sock, name=name, stream=stream, cid=self._next_id - 1)
+            if not stream:
+                with contextlib.suppress(OSError):
+                    client.pid = p.peer_pid(sock)
             client.hello_deadline = time.monotonic() + self.hello_timeout
             self._all.add(client)
             self._pending.append(client)
@@ -447,7 +462,7 @@ class BusServer:
         reset = False
         for _ in range(_READ_BATCH):
             try:
-                n = client.sock.recv_into(buf)
+                n, anc, _flags, _addr = client.sock.recvmsg_into([buf], self._ancsize)
             except (BlockingIOError, InterruptedError):
                 if reset:
                     raise EOFError from None
@@ -457,9 +472,15 @@ class BusServer:
                 # and what it sent before closing is still queued: read it, it is on the bus
                 reset = True
                 continue
+            if anc:  # descriptors (SCM_RIGHTS): a T_RECORD takes them, anything else closes them
+                self._fds = _received_fds(anc)
             if n == 0:
+                self._close_fds()
                 raise EOFError
-            self._handle(client, memoryview(buf)[:n])
+            try:
+                self._handle(client, memoryview(buf)[:n])
+            finally:
+                self._close_fds()
             if client in self._dead:
                 return
 
@@ -501,6 +522,8 @@ class BusServer:
                 raise _BadPacket(reason)
             client.frames_in += 1
             self._fanout(client, packet, flags, arbitration_id)
+        elif ptype == p.T_RECORD:
+            self._record(client, payload)
         elif ptype == p.T_FILTERS:
             try:
                 client.filters = p.decode_filters(payload)
@@ -563,6 +586,8 @@ class BusServer:
         struct.pack_into("<d", out, p.TIMESTAMP_OFFSET, ts)
         data = bytes(out)
         self.stats.frames_in += 1
+        if self.recorders.writers:
+            self.recorders.add(data)
         fd = bool(flags & p.F_FD)
         extended = bool(flags & p.F_EXTENDED)
         for client in self._clients:
@@ -583,6 +608,8 @@ class BusServer:
     def _deliver(self, client: _Client, data: bytes) -> None:
         if client.tx_broken:
             return
+        if client.drops != client.drops_told:
+            self._tell_drops(client)
         if client.queue:
             if len(client.queue) >= self.queue_limit:
                 client.drops += 1
@@ -593,6 +620,56 @@ class BusServer:
             return
         self._send_now(client, data)
         self.stats.frames_out += 1
+
+    def _tell_drops(self, client: _Client) -> None:
+        """The client can take frames again after drops: its drop total (T_DROPS) first, so
+        it knows what it missed before the next frame, like SO_RXQ_OVFL on vcan."""
+        if len(client.queue) >= self.queue_limit:
+            return  # still full: the frame is dropped too; told with the next one that fits
+        notice = p.encode_drops(client.drops - client.drops_told, client.drops)
+        client.drops_told = client.drops
+        if client.queue:
+            client.queue.append(notice)
+        else:
+            self._send_now(client, notice)
+
+    # --- the server's capture (rig.bus.capture_writer) -------------------------------------
+
+    def _record(self, client: _Client, payload: memoryview) -> None:
+        """T_RECORD: start (with descriptors) or stop (empty) this client's recording."""
+        fds, self._fds = self._fds, []
+        iface = bytes(payload).decode("utf-8", "replace")
+        if not fds and not iface:
+            self.recorders.stop(client.cid)
+            reason = None
+        elif client.stream:
+            for fd in fds:
+                os.close(fd)
+            reason = "recording needs a Unix socket (descriptors cannot cross TCP)"
+        else:
+            reason = self.recorders.start(client.cid, iface, fds)
+        if reason is None:
+            LOG.info("client %s %s recording", client.name, "started" if fds else "stopped")
+            reply = p.encode_record_reply(p.RECORD_OK)
+        else:
+            LOG.warning("client %s: recording refused: %s", client.name, reason)
+            reply = p.encode_record_reply(p.RECORD_REFUSED, reason)
+        self._send_now(client, reply)
+
+    def _close_fds(self) -> None:
+        fds, self._fds = self._fds, []
+        for fd in fds:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    @staticmethod
+    def _row(client: _Client, connected: bool = True) -> ClientRow:
+        return {"id": client.cid, "name": client.name, "pid": client.pid,
+                "sent": client.frames_in, "dropped": client.drops,
+                "connected": connected}  # fmt: skip
+
+    def _client_rows(self) -> list[ClientRow]:
+        return [self._row(c) for c in self._clients]
 
     def _send_now(self, client: _Client, data: bytes) -> None:
         try:
@@ -623,6 +700,10 @@ class BusServer:
                 queue[0] = data[sent:]
                 return
             queue.popleft()
+        if client.drops != client.drops_told:  # drained after drops: say so now
+            self._tell_drops(client)
+            if queue:
+                return
         client.writing = False
         self._sel.modify(client.sock, selectors.EVENT_READ, client)
 
@@ -647,6 +728,7 @@ class BusServer:
         client.sock.close()
         if client.ready:
             self._clients.remove(client)
+            self.recorders.client_left(self._row(client, connected=False))
             LOG.log(
                 logging.INFO if self.verbose else logging.DEBUG,
                 "client %s disconnected (%d frames sent, %d dropped), %d on the bus",
@@ -655,6 +737,16 @@ class BusServer:
                 client.drops,
                 len(self._clients),
             )
+
+
+def _received_fds(ancillary: list[tuple[int, int, bytes]]) -> list[int]:
+    """The descriptors of SCM_RIGHTS control messages."""
+    fds: list[int] = []
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
+            usable = len(data) - len(data) % 4
+            fds.extend(struct.unpack(f"{usable // 4}i", data[:usable]))
+    return fds
 
 
 @contextlib.contextmanager

@@ -7,6 +7,10 @@ truncates the same nanoseconds to a ``timeval``) can no longer be told from the 
 it lies within ~120 ns of a microsecond boundary. ``KernelBus`` is python-can's bus with one
 change: each message's ``timestamp`` is a ``KernelTime``, the same float that also carries the
 kernel's integer nanoseconds (``.ns``), which ``rig.monitor.candump.timeval_of`` uses.
+
+It also counts the socket's drops: ``SO_RXQ_OVFL`` is switched on, and ``dropped`` is the
+kernel's drop total of this socket (frames lost on its full receive queue) as the last
+received frame carried it, like the rigbus bus's ``dropped`` and candump's DROPCOUNT.
 """
 
 from __future__ import annotations
@@ -23,6 +27,10 @@ from can.interfaces.socketcan.socketcan import capture_message
 
 #: ``struct timespec`` as the kernel hands it in the control message (python-can's layout).
 _TIMESPEC = struct.Struct("@ll")
+#: asm-generic/socket.h (x86, arm...): a u32 drop count in the ancillary data of each frame
+#: received after drops. The socket module has no name for it.
+SO_RXQ_OVFL = 40
+_U32 = struct.Struct("=I")
 
 
 class KernelTime(float):
@@ -42,25 +50,45 @@ class KernelTime(float):
 class _StampTap:
     """The bus socket as ``capture_message`` sees it: ``recvmsg`` also keeps the timespec."""
 
-    __slots__ = ("sock", "ns")
+    __slots__ = ("sock", "ns", "drops")
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self.ns: int | None = None
+        self.drops: int | None = None
 
     def recvmsg(self, bufsize: int, ancbufsize: int = 0) -> Any:
-        result = self.sock.recvmsg(bufsize, ancbufsize)
+        # room for the drop count too; python-can is handed the timestamp alone (it wants one)
+        data, ancillary, flags, addr = self.sock.recvmsg(
+            bufsize, ancbufsize + socket.CMSG_SPACE(_U32.size)
+        )
         self.ns = None
-        for level, kind, data in result[1]:
+        kept = []
+        for level, kind, item in ancillary:
             if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
-                sec, nsec = _TIMESPEC.unpack_from(data)
+                sec, nsec = _TIMESPEC.unpack_from(item)
                 self.ns = sec * 1_000_000_000 + nsec
-        return result
+                kept.append((level, kind, item))
+            elif level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(item) >= _U32.size:
+                self.drops = _U32.unpack_from(item)[0]
+            else:
+                kept.append((level, kind, item))
+        return data, kept, flags, addr
 
 
 class KernelBus(SocketcanBus):
     """python-can's ``socketcan`` bus whose received timestamps are ``KernelTime``; the body of
-    ``_recv_internal`` is python-can 4.6.1's, reading the socket through a ``_StampTap``."""
+    ``_recv_internal`` is python-can 4.6.1's, reading the socket through a ``_StampTap``.
+    ``dropped``: the kernel's drop total of this socket (``SO_RXQ_OVFL``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.dropped = 0
+        try:
+            self.socket.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            self.counts_drops = True
+        except OSError:
+            self.counts_drops = False
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
@@ -78,4 +106,6 @@ class KernelBus(SocketcanBus):
                 msg.channel = self.channel
             if tap.ns is not None:
                 msg.timestamp = KernelTime(msg.timestamp, tap.ns)
+        if tap.drops is not None:
+            self.dropped = tap.drops
         return msg, self._is_filtered

@@ -35,6 +35,11 @@ ACCEPTED_FORMS = (
 )
 
 
+#: ``can_filters`` of a bus that only sends: no data frame has CAN_ERR_FLAG (bit 29) in its
+#: identifier, so neither the rigbus server, nor the kernel (vcan), nor python-can passes any;
+#: the bus never wakes up its process nor fills (and drops) a receive queue.
+RECEIVE_NOTHING: list[can.typechecking.CanFilter] = [{"can_id": 1 << 29, "can_mask": 1 << 29}]
+
 #: Seconds without clients after which a server started implicitly (``auto``) exits: long
 #: enough for the processes of one command to connect one after the other.
 AUTO_IDLE_EXIT_S = 10.0

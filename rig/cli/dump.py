@@ -24,7 +24,7 @@ import can
 from cantools.database.can import Database
 
 from rig.errors import RigError
-from rig.monitor.candump import TS_MODES, Candump, CandumpLogWriter, display_name
+from rig.monitor.candump import TS_MODES, Candump, CandumpLogWriter, display_name, dropcount_line
 from rig.monitor.filters import SYNTAX, FilterSet, parse_dump_args
 
 #: candump-style bare names that are not bus specs of their own (``rig dump vcan0``).
@@ -195,6 +195,8 @@ def _loop(
     deadline = start + args.duration if args.duration is not None else None
     next_table = start + args.interval
     seen = 0
+    # the bus's drop total (rigbus: told by the server; vcan: SO_RXQ_OVFL), as candump checks it
+    last_drops = int(getattr(bus, "dropped", 0) or 0)
     try:
         while not stop[0]:
             now = time.monotonic()
@@ -209,6 +211,10 @@ def _loop(
                 continue
             seen += 1
             msg.channel = display_name(msg.channel, fallback)  # one name in -L and --log
+            drops = int(getattr(bus, "dropped", 0) or 0)
+            if drops != last_drops and stats is None:
+                out.write(dropcount_line(drops - last_drops, msg.channel, drops) + "\n")
+            last_drops = drops
             if logger is not None:
                 logger.on_message_received(msg)
             if stats is not None:

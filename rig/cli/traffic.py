@@ -43,7 +43,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.bus.spec import open_bus
+    from rig.bus.spec import RECEIVE_NOTHING, open_bus
     from rig.bus.wire import Bitrates
     from rig.comm.dbc import bus_attribute, load_dbc
     from rig.errors import RigError
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         return 0
     stop = StopFlag()
-    bus = open_bus(args.bus, fd=True)
+    bus = open_bus(args.bus, fd=True, can_filters=RECEIVE_NOTHING)  # it only sends
     try:
         rep = send_traffic(bus, sources, duration_s=args.duration, should_stop=stop)
     finally:

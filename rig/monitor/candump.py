@@ -286,6 +286,17 @@ class Candump:
         return line
 
 
+def dropcount_line(dropped: int, iface: str, total: int) -> str:
+    """candump.c's line when a socket's drop count (``SO_RXQ_OVFL``) moved since the last frame:
+    ``"DROPCOUNT: dropped %u CAN frame%s on '%s' socket (total drops %u)"`` (u32 counts)."""
+    dropped &= 0xFFFFFFFF
+    plural = "s" if dropped > 1 else ""
+    return (
+        f"DROPCOUNT: dropped {dropped} CAN frame{plural} on '{iface}' socket"
+        f" (total drops {total & 0xFFFFFFFF})"
+    )
+
+
 def display_name(channel: object, fallback: str) -> str:
     """The interface name candump would print: kernel names as they are, a rigbus socket path
     as its stem (``/run/.../rigbus0.sock`` is ``rigbus0``, as ``-L`` lines and the run's

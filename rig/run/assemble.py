@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from rig.comm.records import EcuStatus, status_counts
-from rig.run.capture import bus_section, read_capture
+from rig.run.capture import bus_section, clients_section, read_capture
 from rig.run.folder import RunFolder
 from rig.run.health import assess, problems
 from rig.run.spec import PlantSpec
@@ -45,6 +45,9 @@ def assemble(
     if run.capture.is_file():
         bus = bus_section(read_capture(run.capture), bus_spec, db)
         bus["capture"] = run.capture.name
+        clients = run.read_json(run.capture_clients)
+        if clients is not None:  # every client's drops (rig.run.capture, docs/health.md)
+            bus["clients"] = clients_section(clients, run.read_state().get("pids", {}))
     summary = make_summary("hil", scenario, plant_rec, ecu_rec, timing=timing, bus=bus)
     summary["run"] = {"folder": str(destination), "mode": spec.mode, "bus": bus_spec}
     # which kind of bus the plant saw: the timed model (lockstep) or the bus as it is

@@ -1,21 +1,31 @@
 """The launcher's bus capture: every frame on the bus, kept raw during the run, written as a
-candump ``-L`` log, summarised per ID for the run summary and drawn into ``bus.rrd``."""
+candump ``-L`` log, summarised per ID for the run summary and drawn into ``bus.rrd``.
+
+On rigbus the server writes it (``ServerCapture``: the launcher opens the files and hands them
+over, rig.bus.capture_writer), so it cannot fall behind the bus; elsewhere (vcan0, any other
+python-can bus) a client of the launcher reads every frame (``BusCapture``) and counts what its
+socket dropped (``SO_RXQ_OVFL`` on vcan). Either writes ``capture.clients.json`` beside the
+capture: the bus clients and their drops, for the summary (``clients_section``).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import socket
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import can
 
-from rig.bus.spec import BusSpec, open_bus
+from rig.bus.spec import RECEIVE_NOTHING, BusSpec, open_bus
 from rig.comm.dbc import load_dbc
 from rig.comm.frames import RIG_STATUS, SENSORS
+from rig.run.folder import CAPTURE_CLIENTS
 
 
 def iface_name(spec: BusSpec) -> str:
@@ -54,9 +64,120 @@ def enlarge_receive_buffer(bus: can.BusABC, size: int = CAPTURE_RCVBUF) -> int:
 CAPTURE_FLUSH_S = 0.25
 
 
+def clients_path(capture: Path) -> Path:
+    """The client stats file beside a capture."""
+    return capture.with_name(CAPTURE_CLIENTS)
+
+
+def _open_out(path: Path, flags: int) -> int:
+    """A file of the run folder, opened for the capture (never through a symlink)."""
+    return os.open(path, flags | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+
+
+class _SimTime:
+    """The plant's simulated time off its status frame, for the progress bar."""
+
+    def __init__(self, db_path: Path, status: tuple[str, str] | None) -> None:
+        db = load_dbc(db_path)
+        self.sim_time = 0.0
+        self._rig_status = db.get_message_by_name(status[0]) if status else None
+        self._time_signal = status[1] if status else ""
+        self.status_id = self._rig_status.frame_id if self._rig_status is not None else -1
+
+    def filter(self) -> can.typechecking.CanFilter:
+        """The status frame alone (none at all without one)."""
+        if self._rig_status is None:
+            return RECEIVE_NOTHING[0]
+        ext = bool(self._rig_status.is_extended_frame)
+        mask = 0x1FFFFFFF if ext else 0x7FF
+        return {"can_id": self.status_id, "can_mask": mask, "extended": ext}
+
+    def see(self, msg: can.Message) -> None:
+        status = self._rig_status
+        if status is not None and msg.arbitration_id == self.status_id:
+            if len(msg.data) == status.length:
+                # the simulated time for the progress bar (100 Hz: cantools is cheap enough)
+                values = status.decode(bytes(msg.data), decode_choices=False)
+                self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
+
+
+class ServerCapture:
+    """rigbus: the server writes every frame it fans out to ``path`` (and the clients' drops
+    beside it); this bus only asks for it and follows the status frame for the progress bar.
+    The server ends the recording when this bus disconnects, so a killed launcher leaves a
+    closed capture behind."""
+
+    def __init__(
+        self,
+        spec: BusSpec,
+        db_path: Path,
+        path: Path,
+        *,
+        status: tuple[str, str] | None = (RIG_STATUS, "SimTime"),
+    ) -> None:
+        self.spec = spec
+        self.path = path
+        self.bus = open_bus(str(spec), fd=True)
+        self._time = _SimTime(db_path, status)
+        self._stop = threading.Event()
+        self._recording = False
+        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
+
+    @property
+    def sim_time(self) -> float:
+        return self._time.sim_time
+
+    def start(self) -> None:
+        """Recording from now on (returns once the server records), then only status frames
+        wake this process."""
+        fds = [_open_out(self.path, os.O_WRONLY), _open_out(clients_path(self.path), os.O_RDWR)]
+        try:
+            self.bus.record(fds[0], iface_name(self.spec), fds[1])  # type: ignore[attr-defined]
+        finally:
+            for fd in fds:
+                os.close(fd)  # the server holds its own copies
+        self._recording = True
+        self.bus.set_filters([self._time.filter()])
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=0.1)
+            except can.CanError:
+                return
+            if msg is not None:
+                self._time.see(msg)
+
+    def stop(self) -> None:
+        """End the recording: returns once the server wrote and closed the files."""
+        self._stop.set()
+        if self._thread.ident is not None:
+            self._thread.join(2.0)
+        if self._recording:
+            with contextlib.suppress(can.CanError):  # a killed server: what it flushed stays
+                self.bus.stop_recording()  # type: ignore[attr-defined]
+        self.bus.shutdown()
+
+
+def open_capture(
+    spec: BusSpec,
+    db_path: Path,
+    path: Path,
+    *,
+    status: tuple[str, str] | None = (RIG_STATUS, "SimTime"),
+) -> ServerCapture | BusCapture:
+    """The capture of a run on ``spec``: written by the rigbus server where it can (a Unix
+    socket), else by a bus client of the launcher."""
+    if spec.interface == "rigbus" and not (spec.channel or "").startswith("tcp:"):
+        return ServerCapture(spec, db_path, path, status=status)
+    return BusCapture(spec, db_path, path, status=status)
+
+
 class BusCapture:
     """Every frame on the bus, written candump ``-L`` to ``path`` as it arrives (in batches of
-    at most ``CAPTURE_FLUSH_S``), so the capture survives a launcher that dies."""
+    at most ``CAPTURE_FLUSH_S``), so the capture survives a launcher that dies. Its socket's
+    drops (``SO_RXQ_OVFL`` on vcan: ``KernelBus.dropped``) go to ``capture.clients.json``."""
 
     def __init__(
         self,
@@ -74,21 +195,37 @@ class BusCapture:
         self.path = path
         self.bus = open_bus(str(spec), fd=True)
         enlarge_receive_buffer(self.bus)
-        self.sim_time = 0.0
+        self._time = _SimTime(db_path, status)
         self.count = 0
+        self._dropped_written: int | None = None
         self._format = format_log
         self._iface = iface_name(spec)
         self._out = open(path, "w", encoding="ascii")
         self._pending: list[str] = []
         self._flushed = time.monotonic()
         self._stop = threading.Event()
-        db = load_dbc(db_path)
-        self._rig_status = db.get_message_by_name(status[0]) if status else None
-        self._time_signal = status[1] if status else ""
         self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
 
+    @property
+    def sim_time(self) -> float:
+        return self._time.sim_time
+
     def start(self) -> None:
+        self._write_clients()
         self._thread.start()
+
+    def _write_clients(self, complete: bool = False) -> None:
+        """The capture's own row, when its bus counts drops (rig.bus.socketcan)."""
+        dropped = getattr(self.bus, "dropped", None)
+        if dropped is None or (dropped == self._dropped_written and not complete):
+            return
+        self._dropped_written = dropped
+        row = {"id": 0, "name": "capture", "role": "capture", "pid": os.getpid(),
+               "sent": 0, "dropped": int(dropped), "connected": not complete}  # fmt: skip
+        doc = {"iface": self._iface, "frames": self.count, "complete": complete,
+               "clients": [row]}  # fmt: skip
+        with contextlib.suppress(OSError):
+            clients_path(self.path).write_text(json.dumps(doc, indent=1) + "\n")
 
     def _take(self, msg: can.Message) -> None:
         self._pending.append(self._format(msg, self._iface))
@@ -102,12 +239,11 @@ class BusCapture:
             self._out.write("\n".join(self._pending) + "\n")
             self._out.flush()
             self._pending.clear()
+            self._write_clients()
         self._flushed = now
 
     def _run(self) -> None:
-        recv, take = self.bus.recv, self._take
-        status = self._rig_status
-        status_id = status.frame_id if status is not None else -1
+        recv, take, see = self.bus.recv, self._take, self._time.see
         while not self._stop.is_set():
             try:
                 msg = recv(timeout=0.1)
@@ -117,11 +253,7 @@ class BusCapture:
                 self._flush(time.monotonic())
                 continue
             take(msg)
-            if status is not None and msg.arbitration_id == status_id:
-                if len(msg.data) == status.length:
-                    # the simulated time for the progress bar (100 Hz: cantools is cheap enough)
-                    values = status.decode(bytes(msg.data), decode_choices=False)
-                    self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
+            see(msg)
 
     def stop(self) -> None:
         """Read what is still queued (the processes have ended), then close. Bounded: other
@@ -137,6 +269,7 @@ class BusCapture:
                 pass
         self._flush(time.monotonic())
         self._out.close()
+        self._write_clients(complete=True)
         self.bus.shutdown()
 
 
@@ -152,6 +285,25 @@ def read_capture(path: Path) -> list[can.Message]:
     except (ValueError, IndexError):
         pass
     return frames
+
+
+def clients_section(doc: Mapping[str, Any], pids: Mapping[str, int]) -> list[dict[str, Any]]:
+    """The summary's ``bus.clients``: every bus client of the capture's stats, named by its
+    role (the launcher's ``pids``: plant, ecu, traffic, launcher) where the pid tells it; a
+    second client of the same process gets its server name too (``launcher#4``)."""
+    roles = {int(pid): role for role, pid in pids.items()}
+    rows = [r for r in doc.get("clients", []) if isinstance(r, dict)]
+    named: list[str] = []
+    for row in rows:
+        role = row.get("role") or roles.get(row.get("pid") or -1) or "client"
+        named.append(str(role))
+    out = []
+    for row, role in zip(rows, named, strict=True):
+        client = role if named.count(role) == 1 else f"{role}{row.get('name', '')}"
+        out.append({"client": client, "name": row.get("name"), "pid": row.get("pid"),
+                    "sent": int(row.get("sent", 0)),
+                    "dropped": int(row.get("dropped", 0))})  # fmt: skip
+    return out
 
 
 def bus_section(

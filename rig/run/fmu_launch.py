@@ -29,7 +29,7 @@ from rig.comm.rigmap import RigMap
 from rig.errors import RigError
 from rig.model.generic_metrics import generic_metrics
 from rig.model.scenario import Scenario
-from rig.run.capture import BusCapture, bus_section, read_capture
+from rig.run.capture import bus_section, open_capture, read_capture
 from rig.run.fmu_plant import FmuRun, prepare
 from rig.run.folder import RunFolder
 from rig.run.launcher import EXIT_GRACE_S, RunResult, _pin, _refuse_busy_bus, pin_cpu, resolve_bus
@@ -102,7 +102,7 @@ def launch_fmu(opts: FmuLaunch, folder: Path) -> RunResult:
         _pin(server.pid, cpu)
     spec_file = PlantSpec(opts.scenario.replace(impl="hil")).save(RunFolder(folder).spec)
     sensors = rigmap.tick.message
-    capture = (BusCapture(spec, rigmap.dbc, RunFolder(folder).capture,
+    capture = (open_capture(spec, rigmap.dbc, RunFolder(folder).capture,
                           status=_time_status(rigmap)) if opts.capture else None)  # fmt: skip
     plant_cmd = [
         sys.executable, "-m", "rig.cli.main", "plant", "--fmu", str(info.path),

@@ -27,6 +27,7 @@ from rig.typechecking import FloatArray, StringPathLike
 SPEC = "run.json"  # the plant's run spec: scenario, mode, faults, timeout (rig.run.spec)
 SUMMARY = "summary.json"
 CAPTURE = "capture.log"
+CAPTURE_CLIENTS = "capture.clients.json"  # every bus client's frames sent and dropped
 PLANT_RECORD = "plant_record.arrows"  # Arrow IPC stream, written in chunks (rig.comm.recordfile)
 ECU_RECORD = "ecu_record.arrows"
 STATE = "state.json"  # {"complete": bool, "reason": str, "launcher_pid": int}
@@ -57,6 +58,10 @@ class RunFolder:
     @property
     def capture(self) -> Path:
         return self.path / CAPTURE
+
+    @property
+    def capture_clients(self) -> Path:
+        return self.path / CAPTURE_CLIENTS
 
     @property
     def wire_log(self) -> Path:

@@ -189,6 +189,7 @@ def assess(
     # -- the capture: a third receiver that sees every frame ------------------------------
     if bus is not None:
         _capture(f, bus, timing, ecu_report)
+        _drops(f, bus, realtime=realtime)
     if incomplete:
         return "incomplete", f.items
     if any(x.severity == ERROR for x in f.items):
@@ -224,6 +225,21 @@ def _capture(
         for status, n in statuses.items():
             f.add(f"bus_e2e:{frame}:{status}", ERROR, int(n), -1, "capture",
                   f"the capture saw {n} {frame} frames fail E2E as {status}")  # fmt: skip
+
+
+def _drops(f: Findings, bus: Mapping[str, Any], *, realtime: bool) -> None:
+    """Frames a bus client lost because it read too slowly (its queue was full; SO_RXQ_OVFL
+    on vcan): the plant or ECU missed inputs (an error in lockstep, where nothing may be lost),
+    the capture's evidence is incomplete, any other client warns (docs/health.md)."""
+    for row in bus.get("clients", []):
+        n, client = int(row.get("dropped", 0)), str(row.get("client", "?"))
+        role = client.partition("#")[0]
+        if role in ("plant", "ecu"):
+            sev = WARNING if realtime else ERROR
+        else:
+            sev = ERROR if role == "capture" else WARNING
+        text = f"the bus dropped {n} frames for {client}: it read too slowly (its queue was full)"
+        f.add(f"bus_drops:{client}", sev, n, -1, "capture", text)
 
 
 def problems(findings: Iterable[Finding]) -> list[str]:

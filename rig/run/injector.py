@@ -20,7 +20,7 @@ from pathlib import Path
 
 import can
 
-from rig.bus.spec import open_bus
+from rig.bus.spec import RECEIVE_NOTHING, open_bus
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
 from rig.comm.frames import RIG_STATUS, SENSORS, STATE_SIGNALS
@@ -142,7 +142,7 @@ class Injector:
         time, until the window closes or the run ends."""
         frame_id = int(f.frame, 16)
         period = 1.0 / max(f.param, 1.0)
-        bus = open_bus(self.bus_spec, fd=True)
+        bus = open_bus(self.bus_spec, fd=True, can_filters=RECEIVE_NOTHING)  # it only sends
         msg = can.Message(arbitration_id=frame_id, is_extended_id=False, data=bytes(8))
         try:
             next_t = time.monotonic()

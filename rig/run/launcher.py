@@ -39,7 +39,7 @@ from rig.errors import RigError
 from rig.model.scenario import Scenario
 from rig.process import RT_ENV
 from rig.run.assemble import assemble
-from rig.run.capture import BusCapture, log_cycle_times, read_capture
+from rig.run.capture import BusCapture, ServerCapture, log_cycle_times, open_capture, read_capture
 from rig.run.faults import Fault
 from rig.run.folder import RunFolder, check_destination, commit, discard, stage
 from rig.run.health import EXIT_CODES
@@ -143,9 +143,12 @@ def launch(
         _pin(server.pid, cpu)
     run = stage(folder, force=opts.force)
     spec_doc.save(run.spec)
-    run.write_json(run.state, {"complete": False, "reason": "running", "launcher_pid": os.getpid(),
-                               "dbc": str(db), "bus": str(spec)})  # fmt: skip
-    capture: BusCapture | None = None
+    state: dict[str, Any] = {
+        "complete": False, "reason": "running", "launcher_pid": os.getpid(),
+        "dbc": str(db), "bus": str(spec),
+    }  # fmt: skip
+    run.write_json(run.state, state)
+    capture: ServerCapture | BusCapture | None = None
     injector: Injector | None = None
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: list[IO[bytes]] = []
@@ -188,7 +191,7 @@ def launch(
     label = f"{scenario.road}/{scenario.case}/{scenario.controller}"
     try:
         if opts.capture:
-            capture = BusCapture(spec, db, run.capture)
+            capture = open_capture(spec, db, run.capture)
         _refuse_busy_bus(capture.bus if capture is not None else None, spec, db)
         if capture is not None:
             capture.start()
@@ -213,6 +216,9 @@ def launch(
                 set_fifo(sched, name, procs[name].pid, opts.rt_priority)
         if sched.refused:
             print(f"rig launch: {sched.refused}", file=sys.stderr)
+        # who is who on the bus: the capture's client stats name clients by pid
+        state["pids"] = {"launcher": os.getpid(), **{n: p.pid for n, p in procs.items()}}
+        run.write_json(run.state, state)
         injector = Injector(opts.faults, str(spec), db, procs, lambda: _server_pid(spec, server))
         injector.start()
         if on_started is not None:
@@ -270,6 +276,7 @@ def launch(
     run.write_json(run.state, {
         "complete": summary["complete"], "reason": health["verdict"], "exit_codes": exit_codes,
         "signal": interrupted["sig"], "dbc": str(db), "bus": str(spec),
+        "pids": state.get("pids", {}),
     })  # fmt: skip
     final = commit(run, folder)
     return RunResult(

@@ -1,0 +1,251 @@
+"""The rigbus server's own capture: every frame it fans out, candump ``-L``, to a file a client
+opened and handed over (``T_RECORD`` with ``SCM_RIGHTS``, docs/bus.md "The server's capture").
+
+The server is the one component that sees every frame, in bus order, with its receive stamp:
+recording there cannot fall behind the bus (a capture client can: its queue fills like any
+slow reader's) and costs no extra process or wake-up. The server's loop only appends the
+stamped packet; lines are formatted and written in batches at most ``FLUSH_S`` apart, so a
+killed launcher or plant leaves the capture on disk and a killed server loses at most its last
+batch. The lines are those of ``rig.monitor.candump.format_log`` byte for byte (that module
+sits above the bus layer; ``tests/test_server_capture.py`` holds the two against each other).
+
+Beside the capture, an optional stats file holds every client seen while recording (id, pid,
+frames sent, frames dropped as a slow reader), rewritten at each flush: the launcher names
+the clients by pid and the run's health judges their drops (docs/health.md).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import logging
+import os
+import stat
+import time
+from collections.abc import Callable, Iterable
+from decimal import ROUND_FLOOR, Decimal
+from typing import Any
+
+from rig.bus import protocol as p
+
+LOG = logging.getLogger(__name__)
+
+#: Lines reach the kernel at least this often (s of wall time): what a killed server loses.
+FLUSH_S = 0.25
+#: ... or once this many frames wait (bounds the memory of a flood: ~0.1 s at 64k frames/s).
+FLUSH_FRAMES = 8192
+
+_CAN_ERR_FLAG = 0x20000000
+_CAN_ERR_MASK = 0x1FFFFFFF
+_CAN_EFF_MASK = 0x1FFFFFFF
+_CAN_SFF_MASK = 0x7FF
+_CANFD_FDF = 0x04  # what current kernels set on every FD frame (rig.monitor.candump)
+
+#: A client's row in the stats file.
+ClientRow = dict[str, Any]
+
+
+def timeval(ts: float) -> tuple[int, int]:
+    """``rig.monitor.candump.timeval_of`` of a float: the shortest decimal of the float
+    (``repr``) truncated to 1 µs; read off the string, which is that decimal exactly."""
+    text = repr(ts)
+    if ts >= 0 and "e" not in text and "n" not in text:
+        whole, _, frac = text.partition(".")
+        return int(whole), int((frac + "000000")[:6])
+    usec = int((Decimal(text) * 1_000_000).to_integral_value(ROUND_FLOOR))
+    sec, micro = divmod(usec, 1_000_000)
+    return sec, micro
+
+
+def frame_text(packet: bytes) -> str:
+    """lib.c ``sprint_canframe`` of a T_FRAME packet (``rig.monitor.candump.sprint_canframe``)."""
+    _t, flags, dlc, payload_len, arb, _ts = p.HEADER.unpack_from(packet)
+    if flags & p.F_ERROR:
+        out = f"{(arb & _CAN_ERR_MASK) | _CAN_ERR_FLAG:08X}#"
+    elif flags & p.F_EXTENDED:
+        out = f"{arb & _CAN_EFF_MASK:08X}#"
+    else:
+        out = f"{arb & _CAN_SFF_MASK:03X}#"
+    if flags & p.F_FD:
+        fd_flags = _CANFD_FDF | (1 if flags & p.F_BRS else 0) | (2 if flags & p.F_ESI else 0)
+        data = packet[p.HEADER_SIZE : p.HEADER_SIZE + min(payload_len, 64)]
+        return f"{out}#{fd_flags:X}{data.hex().upper()}"
+    if flags & p.F_REMOTE:
+        length = min(dlc, 8)
+        return out + "R" + (f"{length:X}" if length else "")
+    return out + packet[p.HEADER_SIZE : p.HEADER_SIZE + min(payload_len, 8)].hex().upper()
+
+
+def format_line(packet: bytes, iface: str) -> str:
+    """One ``candump -L`` line of a stamped T_FRAME packet, without the newline."""
+    sec, usec = timeval(p.HEADER.unpack_from(packet)[5])
+    return f"({sec:010d}.{usec:06d}) {iface} {frame_text(packet)}"
+
+
+def check_writable(fd: int) -> str | None:
+    """Why a handed-over descriptor cannot take the capture, or None."""
+    try:
+        st = os.fstat(fd)
+        mode = fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE
+    except OSError as exc:
+        return f"bad descriptor ({exc.strerror})"
+    if not (stat.S_ISREG(st.st_mode) or stat.S_ISFIFO(st.st_mode)):
+        return "not a regular file or a pipe"
+    if mode not in (os.O_WRONLY, os.O_RDWR):
+        return "not open for writing"
+    return None
+
+
+class CaptureWriter:
+    """One recording: the capture descriptor, its optional stats descriptor (both owned: closed
+    by ``close``), and the frames not yet written."""
+
+    def __init__(self, owner: int, fd: int, iface: str, stats_fd: int | None = None) -> None:
+        self.owner = owner  # the id of the client that asked for it; it ends with that client
+        self.fd = fd
+        self.stats_fd = stats_fd
+        self.iface = iface
+        self.frames = 0
+        self.broken: str | None = None
+        self._pending: list[bytes] = []
+        self._clients: dict[int, ClientRow] = {}
+        self._last_flush = time.monotonic()
+        self._stats_text = ""
+
+    def add(self, packet: bytes) -> None:
+        self._pending.append(packet)
+        if len(self._pending) >= FLUSH_FRAMES:
+            self.flush_lines()
+
+    def due(self) -> float:
+        """time.monotonic() by which the next flush is due."""
+        return self._last_flush + FLUSH_S
+
+    def flush_lines(self) -> None:
+        pending, self._pending = self._pending, []
+        if pending and self.broken is None:
+            iface = self.iface
+            text = "".join(format_line(pk, iface) + "\n" for pk in pending).encode("ascii")
+            self.frames += len(pending)
+            self._write(text)
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(self.fd, view) :]
+            except InterruptedError:
+                continue
+            except OSError as exc:  # a full disk, a closed pipe: log once, keep serving the bus
+                if exc.errno == errno.EAGAIN:
+                    continue
+                self.broken = exc.strerror or str(exc)
+                LOG.warning("capture to descriptor %d stopped: %s", self.fd, self.broken)
+                return
+
+    def flush(self, rows: Iterable[ClientRow]) -> None:
+        """Write the waiting lines, then the stats (only when they changed)."""
+        self.flush_lines()
+        self._last_flush = time.monotonic()
+        for row in rows:
+            self.note(row)
+        self._write_stats(complete=False)
+
+    def note(self, row: ClientRow) -> None:
+        """A client's latest counters (also kept after it disconnects)."""
+        self._clients[int(row["id"])] = row
+
+    def _write_stats(self, *, complete: bool) -> None:
+        if self.stats_fd is None:
+            return
+        doc = {
+            "iface": self.iface,
+            "frames": self.frames + len(self._pending),
+            "complete": complete,
+            "broken": self.broken,
+            "clients": [self._clients[k] for k in sorted(self._clients)],
+        }
+        text = json.dumps(doc, indent=1) + "\n"
+        if text == self._stats_text:
+            return
+        self._stats_text = text
+        data = text.encode()
+        with contextlib.suppress(OSError):
+            os.pwrite(self.stats_fd, data, 0)
+            os.ftruncate(self.stats_fd, len(data))
+
+    def close(self, rows: Iterable[ClientRow]) -> None:
+        """Write everything, mark the stats complete, close both descriptors."""
+        self.flush_lines()
+        for row in rows:
+            self.note(row)
+        self._write_stats(complete=True)
+        for fd in (self.fd, self.stats_fd):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+
+
+class Recorders:
+    """The server's recordings (usually none or one). ``rows`` gives the current clients'
+    counters; the server calls ``add`` per frame and ``tick`` once per loop."""
+
+    def __init__(self, rows: Callable[[], list[ClientRow]]) -> None:
+        self._rows = rows
+        self.writers: list[CaptureWriter] = []
+
+    def start(self, owner: int, iface: str, fds: list[int]) -> str | None:
+        """Record for client ``owner`` into ``fds`` (capture, stats); why not, or None. The
+        descriptors are owned from here on: closed on refusal too."""
+        reason = None
+        if not fds or len(fds) > p.RECORD_MAX_FDS:
+            reason = f"{len(fds)} descriptors (want 1 or {p.RECORD_MAX_FDS}: capture, stats)"
+        elif not iface or not iface.isprintable() or " " in iface:
+            reason = f"bad interface name {iface!r}"
+        elif any(w.owner == owner for w in self.writers):
+            reason = "this client already records"
+        else:
+            reason = next((r for r in map(check_writable, fds) if r), None)
+        if reason is not None:
+            for fd in fds:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+            return reason
+        writer = CaptureWriter(owner, fds[0], iface, fds[1] if len(fds) > 1 else None)
+        writer.flush(self._rows())
+        self.writers.append(writer)
+        return None
+
+    def add(self, packet: bytes) -> None:
+        for writer in self.writers:
+            writer.add(packet)
+
+    def due(self) -> float | None:
+        return min((w.due() for w in self.writers), default=None)
+
+    def tick(self, now: float) -> None:
+        for writer in self.writers:
+            if now >= writer.due():
+                writer.flush(self._rows())
+
+    def client_left(self, row: ClientRow) -> None:
+        """A client disconnected: keep its counters, end the recording it owned."""
+        for writer in list(self.writers):
+            writer.note(row)
+            if writer.owner == row["id"]:
+                self.stop(writer.owner)
+
+    def stop(self, owner: int) -> bool:
+        """End client ``owner``'s recording (flushed, closed); whether it had one."""
+        for writer in list(self.writers):
+            if writer.owner == owner:
+                writer.close(self._rows())
+                self.writers.remove(writer)  # after: the files are whole once it is gone
+                return True
+        return False
+
+    def close(self) -> None:
+        for writer in list(self.writers):
+            self.stop(writer.owner)
