@@ -27,10 +27,13 @@ from rig.bus import protocol as p
 from rig.bus.capture_writer import format_line, timeval
 from rig.bus.interface import RigBus
 from rig.bus.server import BusServer, serving
-from rig.bus.spec import RECEIVE_NOTHING
+from rig.bus.spec import RECEIVE_NOTHING, ensure_server
+from rig.model.scenario import Scenario
 from rig.monitor.candump import format_log
 from rig.run.capture import read_capture
+from rig.run.faults import parse_faults
 from rig.run.health import ERROR, WARNING, assess
+from rig.run.launcher import LaunchOptions, launch
 
 #: candump.c (can-utils), the line printed when a socket's SO_RXQ_OVFL count moved
 CANDUMP_DROPCOUNT = "DROPCOUNT: dropped %u CAN frame%s on '%s' socket (total drops %u)"
@@ -341,18 +344,21 @@ def test_every_client_that_dropped_frames_is_a_finding() -> None:
 
 
 def test_a_flood_during_a_run_reports_drops_per_client_and_the_capture_is_complete(
-    hil_run: Any, canrig_bus: str
+    sock_dir: Path, tmp_path: Path
 ) -> None:
-    if not canrig_bus.startswith("rigbus:"):
-        pytest.skip("the server's capture and its client counts are rigbus's")
+    handle = ensure_server(str(sock_dir / "run.sock"))  # a rigbus of its own (also in the guest)
+    assert handle is not None
+    spec = f"rigbus:{sock_dir / 'run.sock'}"
     slow: list[RigBus] = []
 
     def started(_procs: dict[str, Any]) -> None:
-        slow.append(RigBus(canrig_bus.partition(":")[2], fd=True))  # never reads during the run
+        slow.append(RigBus(str(sock_dir / "run.sock"), fd=True))  # never reads during the run
 
-    run = hil_run(faults=["flood:0x001:0.2-1.0:4000"], on_started=started, road="bump",
-                  case="II", controller="qlf", duration=1.2)  # fmt: skip
+    sc = Scenario().replace(impl="hil", road="bump", case="II", controller="qlf", duration=1.2)
+    opts = LaunchOptions(bus=spec, rerun=False, progress=False, pin=None,
+                         faults=tuple(parse_faults(["flood:0x001:0.2-1.0:4000"])))  # fmt: skip
     try:
+        run = launch(sc, tmp_path / "run", opts, on_started=started)
         first = slow[0].recv(2.0)
         assert first is not None
         got = 1
@@ -379,4 +385,6 @@ def test_a_flood_during_a_run_reports_drops_per_client_and_the_capture_is_comple
         assert bus["frames_by_name"]["RIG_Sensors"] == 1200
         assert all(c["dropped"] == 0 for c in bus["clients"] if c["client"] in ("plant", "ecu"))
     finally:
-        slow[0].shutdown()
+        for b in slow:
+            b.shutdown()
+        handle.stop()
