@@ -10,6 +10,7 @@ one socket and its read-ahead queue.
 
 from __future__ import annotations
 
+import array
 import contextlib
 import errno
 import os
@@ -79,6 +80,13 @@ class RigBus(BusABC):
     no room for is refused after the fact: the next ``send`` raises ``can.CanOperationError``
     with ``error_code`` ENOBUFS (SocketCAN raises it on the refused write), and ``refused``
     counts every refusal. ``wire_info`` is what the server said of its wire.
+
+    .. attribute:: dropped
+
+        Frames the server dropped for this bus because it read too slowly (its queue was
+        full), in total since it connected: ``SO_RXQ_OVFL`` of a vcan socket. The server
+        says it before the next frame it can deliver, so after a ``recv`` it counts every
+        drop before that frame (``rig dump`` prints candump's DROPCOUNT line from it).
     """
 
     #: Packets read ahead while looking for refusals before a send, kept for ``recv``; beyond
@@ -119,6 +127,8 @@ class RigBus(BusABC):
         self.refused = 0  # frames the server's timed wire refused (ENOBUFS)
         self._unreported = 0  # of those, not yet raised by a send
         self.wire_info: tuple[int, int, int, int] | None = None
+        self.dropped = 0
+        self._replies: list[bytes] = []  # T_RECORD answers read while waiting for frames
         self._sock = self._connect(connect_timeout)
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
@@ -167,7 +177,7 @@ class RigBus(BusABC):
             ) from exc
         try:
             ptype, *_ = p.HEADER.unpack_from(welcome)
-            magic, version, status, _cid = p.WELCOME_BODY.unpack_from(welcome, p.HEADER_SIZE)
+            magic, version, status, cid = p.WELCOME_BODY.unpack_from(welcome, p.HEADER_SIZE)
         except Exception as exc:
             sock.close()
             raise can.CanInitializationError(f"{addr} is not a rigbus server") from exc
@@ -189,6 +199,8 @@ class RigBus(BusABC):
             )
         self.wire_info = p.decode_wire_info(welcome)
         sock.setblocking(False)
+        #: the server's number for this connection (its log and capture stats say ``#N``)
+        self.client_id = int(cid)
         return sock
 
     @property
@@ -271,8 +283,8 @@ class RigBus(BusABC):
                     return p.decode_message(packet, self.channel)
             elif packet is None:
                 return None
-            elif packet[0] == p.T_REFUSED:  # the timed wire refused a frame of ours
-                self._refusal()
+            else:  # a refusal, a drop notice, a record answer
+                self._control(packet)
             if timeout is not None:  # not for us: wait again for what is left
                 now = time.monotonic()
                 deadline = now + timeout if deadline is None else deadline
@@ -285,22 +297,78 @@ class RigBus(BusABC):
         if packet is None:
             return None, False
         if packet[0] != p.T_FRAME:
-            if packet[0] == p.T_REFUSED:
-                self._refusal()
+            self._control(packet)
             return None, False
         return p.decode_message(packet, self.channel), False
 
-    def _refusal(self) -> None:
-        self.refused += 1
-        self._unreported += 1
+    def _control(self, packet: bytes | memoryview) -> None:
+        """A packet from the server that is no frame: a refusal of the timed wire, a drop
+        notice, or a T_RECORD answer."""
+        if packet[0] == p.T_REFUSED:
+            self.refused += 1
+            self._unreported += 1
+        elif packet[0] == p.T_DROPS and len(packet) >= p.HEADER_SIZE + p.DROPS_BODY.size:
+            _since, total = p.DROPS_BODY.unpack_from(packet, p.HEADER_SIZE)
+            self.dropped = int(total)
+        elif packet[0] == p.T_RECORD:
+            self._replies.append(bytes(packet))
 
     def _read_ahead(self) -> None:
         """Read what the server sent so far, so a refusal is seen before the next send."""
         while (packet := self._read_packet(0)) is not None:
-            if packet[0] == p.T_REFUSED:
-                self._refusal()
-            elif packet[0] == p.T_FRAME:
+            if packet[0] == p.T_FRAME:
                 self._ahead.append(bytes(packet))
+            else:
+                self._control(packet)
+
+    # --- the server's capture (docs/bus.md, "The server's capture") ---------------------
+
+    def record(self, capture: int, iface: str, stats: int | None = None,
+               timeout: float = 2.0) -> None:  # fmt: skip
+        """Ask the server to write every frame it fans out, candump ``-L`` with ``iface`` as
+        the interface name, to the open descriptor ``capture`` (and its client counters as
+        JSON to ``stats``); the server holds duplicates until ``stop_recording`` or until this
+        bus disconnects. Returns once the server records; CanOperationError if it refuses."""
+        if self._stream:
+            raise can.CanOperationError("recording needs a Unix socket rigbus, not TCP")
+        fds = [capture] if stats is None else [capture, stats]
+        packet = p.encode_packet(p.T_RECORD, iface.encode())
+        rights = [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", fds).tobytes())]
+        try:
+            self._sock.sendmsg([packet], rights)
+        except BlockingIOError:
+            self._wait(timeout, select.POLLOUT)
+            self._sock.sendmsg([packet], rights)
+        except OSError as exc:
+            raise self._lost(exc) from exc
+        self._await_record(timeout)
+
+    def stop_recording(self, timeout: float = 5.0) -> None:
+        """End this bus's recording; returns once the server wrote and closed the files."""
+        self._send_packet(p.encode_packet(p.T_RECORD), timeout)
+        self._await_record(timeout)
+
+    def _await_record(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not self._replies:
+            left = deadline - time.monotonic()
+            packet = self._read_packet(max(0.0, left)) if left > 0 else None
+            if packet is None:
+                if left <= 0:
+                    raise can.CanOperationError(
+                        f"rigbus server at {self.address} did not answer the record request"
+                        f" within {timeout:g} s"
+                    )
+                continue
+            if packet[0] == p.T_FRAME:
+                self._ahead.append(bytes(packet))
+            else:
+                self._control(packet)
+        reply = self._replies.pop(0)
+        (status,) = p.RECORD_BODY.unpack_from(reply, p.HEADER_SIZE)
+        if status != p.RECORD_OK:
+            why = reply[p.HEADER_SIZE + p.RECORD_BODY.size :].decode(errors="replace")
+            raise can.CanOperationError(f"rigbus server at {self.address} refused: {why}")
 
     def _read_packet(self, timeout: float | None) -> bytes | memoryview | None:
         if self._stream:

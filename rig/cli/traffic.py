@@ -43,7 +43,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.bus.spec import open_bus
+    from rig.bus.spec import RECEIVE_NOTHING, open_bus
     from rig.bus.wire import Bitrates
     from rig.comm.dbc import bus_attribute, load_dbc
     from rig.errors import RigError
@@ -67,12 +67,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     stop = StopFlag()
     # one connection per source: on a timed rigbus each is a node with its own queue, as in
-    # lockstep; they read nothing (a filter for one unused ID keeps their receive queues empty)
-    nothing = [{"can_id": 0x7FF, "can_mask": 0x1FFFFFFF, "extended": True}]
+    # lockstep; they only send (RECEIVE_NOTHING keeps their receive queues empty)
     buses: dict[str, Any] = {}
     try:
         for s in sources:
-            buses[s.node] = open_bus(args.bus, fd=True, can_filters=nothing)
+            buses[s.node] = open_bus(args.bus, fd=True, can_filters=RECEIVE_NOTHING)
         rep = send_traffic(buses, sources, duration_s=args.duration, should_stop=stop)
     finally:
         for b in buses.values():

@@ -33,7 +33,7 @@ from rig.comm.roles import load_checked
 from rig.model.scenario import Scenario
 from rig.process import RT_ENV
 from rig.run.assemble import assemble
-from rig.run.capture import BusCapture, log_cycle_times, read_capture
+from rig.run.capture import log_cycle_times, open_capture, read_capture
 from rig.run.faults import Fault
 from rig.run.folder import RunFolder, check_destination, commit, discard, stage
 from rig.run.health import EXIT_CODES
@@ -139,10 +139,11 @@ def launch(
         _pin(server.pid, cpu)
     run = stage(folder, force=opts.force)
     spec_doc.save(run.spec)
-    run.write_json(run.state, {
+    state: dict[str, Any] = {
         "complete": False, "reason": "running", "launcher_pid": os.getpid(), "dbc": str(db),
         "bus": str(spec), "sensors": names.sensors,
-    })  # fmt: skip
+    }  # fmt: skip
+    run.write_json(run.state, state)
     env = dict(os.environ, CANRIG_DBC=str(db), PYTHONUNBUFFERED="1")
     if opts.rt_priority is not None:
         env[RT_ENV] = "1"  # the processes lock their memory themselves (rig.process)
@@ -182,6 +183,9 @@ def launch(
 
     def after_start(procs: dict[str, subprocess.Popen[bytes]]) -> Callable[[], None]:
         nonlocal injector
+        # who is who on the bus: the capture's client stats name clients by pid
+        state["pids"] = {"launcher": os.getpid(), **{n: p.pid for n, p in procs.items()}}
+        run.write_json(run.state, state)
         injector = Injector(
             opts.faults, str(spec), db, procs, lambda: _server_pid(spec, server), names
         )
@@ -201,7 +205,7 @@ def launch(
     )  # fmt: skip
     try:
         if opts.capture:
-            seq.capture = BusCapture(spec, db, run.capture, status=(names.rig_status,
+            seq.capture = open_capture(spec, db, run.capture, status=(names.rig_status,
                                      names.status["time"]))  # fmt: skip
         seq.run()
     except BaseException:
@@ -224,6 +228,7 @@ def launch(
     run.write_json(run.state, {
         "complete": summary["complete"], "reason": health["verdict"], "exit_codes": exit_codes,
         "signal": interrupted["sig"], "dbc": str(db), "bus": str(spec), "sensors": names.sensors,
+        "pids": state.get("pids", {}),
     })  # fmt: skip
     final = commit(run, folder)
     return RunResult(

@@ -26,7 +26,7 @@ import can
 from rig.bus.spec import BusSpec, ServerHandle, open_bus
 from rig.comm.dbc import load_dbc
 from rig.errors import RigError
-from rig.run.capture import BusCapture
+from rig.run.capture import BusCapture, ServerCapture
 from rig.run.pinning import pin as _pin
 from rig.run.pinning import release_cpu
 from rig.run.progress import Progress
@@ -53,7 +53,7 @@ class LaunchSequence:
     sensors: str  # the plant's per-tick frame (a second rig on the bus sends it too)
     progress: Progress
     label: str
-    capture: BusCapture | None = None
+    capture: BusCapture | ServerCapture | None = None
     server: ServerHandle | None = None
     cpu: int | None = None
     rt_priority: int | None = None
