@@ -174,7 +174,8 @@ def test_the_capture_is_flushed_while_recording_and_survives_a_kill_9_of_the_ser
 ) -> None:
     path = sock_dir / "bus.sock"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(path)]
+    # an ideal wire: a burst of 500 on the timed one would meet its txqueuelen (ENOBUFS)
+    cmd = [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(path), "--wire", "ideal"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     try:
         deadline = time.monotonic() + 20

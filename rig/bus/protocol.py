@@ -9,6 +9,10 @@ For a data frame ``payload_len == dlc`` (bytes, python-can's ``Message.dlc``); a
 carries no payload and its requested length in ``dlc``. The timestamp a client sends is ignored:
 the server stamps every frame once (``time.time()``, never decreasing) and every receiver,
 including the sender's own echo, sees that same stamp, like vcan's kernel timestamp.
+
+Long module: the one definition both ends must agree on (packet types, header, hello and
+welcome with the wire info, filters, refusals, drop notices, the record request, tokens and
+socket-directory checks); split, a client and the server could import different halves.
 """
 
 from __future__ import annotations
