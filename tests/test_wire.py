@@ -96,6 +96,9 @@ def test_crc_against_crccheck_and_long_division() -> None:
         assert crc(odd, CRC17_POLY, 17, 1 << 16) == gf2_crc(odd, 17, CRC17_POLY, 1 << 16)
         assert crc(odd, CRC21_POLY, 21, 1 << 20) == gf2_crc(odd, 21, CRC21_POLY, 1 << 20)
         assert crc(odd, CRC15_POLY, 15) == gf2_crc(odd, 15, CRC15_POLY)
+        # the byte-wise CRC-15 the timed wire counts classic frames with, from any register
+        init = rng.randrange(1 << 15)
+        assert wire.crc15_bytes(data, init) == gf2_crc(bits, 15, CRC15_POLY, init)
 
 
 # --- frames worked out by hand ----------------------------------------------------------------

@@ -44,13 +44,14 @@ field (27 bits up to 16 bytes, 32 above) and the CRC delimiter. ``n`` is the pay
 break the pattern); ``encode``'s exact count is never above it (tests/test_wire.py).
 
 Long module: the readable bit-by-bit encoder (``encode``) and the fast length counter the
-timed bus uses for every frame (``exact_bits``, ~10x faster, tested equal to ``encode``) are
-one formula and stay in one place.
+timed bus uses for every frame (``exact_bits``, tested equal to ``encode``) are one formula and
+stay in one place. ``exact_bits`` runs the same stuffing rule (``_stuff_step``) a byte per
+table lookup and the CRC-15 a byte per step, and counts the bits before the data once per ID:
+a 32-byte FD frame in ~4 µs against ``encode``'s ~150 µs (``tools/bench_wire.py``).
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -387,45 +388,76 @@ def timing(frame: Frame, rates: Bitrates) -> FrameTiming:
     return _timing(*exact_bits(frame), rates)
 
 
-def _header_text(frame: Frame) -> str:
-    """``_header``'s bits as a string of 0/1, without field names (the fast path)."""
-    rtr = "1" if frame.remote else "0"
-    if frame.extended:
-        text = f"0{frame.can_id >> 18:011b}11{frame.can_id & 0x3FFFF:018b}{rtr}"
-        text += "" if frame.fd else "00"
+def _stuff_step(state: int, bit: int) -> tuple[int, bool]:
+    """One bit through ``_dynamic_stuff``'s rule. ``state`` = last bit on the wire * 4 + the
+    length of its run - 1 (runs of 1..4: a 5th equal bit gets its stuff bit at once, and the
+    stuff bit starts a run of its own). The new state, and whether a stuff bit follows."""
+    last, run = state >> 2, (state & 3) + 1
+    run = run + 1 if bit == last else 1
+    if run == 5:
+        return (1 - bit) << 2, True
+    return bit << 2 | (run - 1), False
+
+
+def _stuff_bits(state: int, value: int, n_bits: int) -> tuple[int, int, bool]:
+    """The ``n_bits`` low bits of ``value``, MSB first, from ``state``: the state after, the
+    stuff bits inserted, whether the last bit got one."""
+    count, stuffed = 0, False
+    for i in range(n_bits - 1, -1, -1):
+        state, stuffed = _stuff_step(state, (value >> i) & 1)
+        count += stuffed
+    return state, count, stuffed
+
+
+#: ``_stuff_bits`` of every byte from every state, at ``state << 8 | byte``: the data field
+#: goes through the stuffing rule a byte per step (a 32-byte frame in ~3 µs, not ~15).
+_STUFF_BYTE = tuple(_stuff_bits(s, b, 8) for s in range(8) for b in range(256))
+#: CRC-15 of one byte from a zero register: byte-wise CRC, ``reg << 8 ^ T[reg >> 7 ^ byte]``
+#: (the usual table-driven form of ``crc``, equal to it bit for bit; tests/test_wire.py).
+_CRC15_BYTE = tuple(crc(_id_bits(b, 8), CRC15_POLY, 15) for b in range(256))
+_CRC15_MASK = (1 << 15) - 1
+
+
+def crc15_bytes(data: bytes, init: int = 0) -> int:
+    """``crc(bits of data, CRC15_POLY, 15, init)`` a byte per step."""
+    reg = init
+    for byte in data:
+        reg = (reg << 8 & _CRC15_MASK) ^ _CRC15_BYTE[(reg >> 7 ^ byte) & 0xFF]
+    return reg
+
+
+@dataclass(frozen=True)
+class _Head:
+    """SOF .. DLC of a frame (everything before the data), as ``exact_bits`` needs it."""
+
+    n_bits: int
+    state: int  # stuffing state after the last DLC bit
+    stuff: int  # dynamic stuff bits inserted up to here (one after the last DLC bit included)
+    stuffed: bool  # the last DLC bit got a stuff bit
+    stuff_before_esi: int  # of them, those up to and right after BRS (FD)
+    crc15: int  # the CRC-15 register after these bits (classic)
+
+
+@lru_cache(maxsize=4096)
+def _head(
+    can_id: int, extended: bool, remote: bool, fd: bool, brs: bool, esi: bool, dlc: int
+) -> _Head:
+    """``_header``'s bits before the data, counted once per ID and flags (cached)."""
+    rtr = "1" if remote else "0"
+    if extended:
+        text = f"0{can_id >> 18:011b}11{can_id & 0x3FFFF:018b}{rtr}" + ("" if fd else "00")
     else:
-        text = f"0{frame.can_id:011b}{rtr}0" + ("" if frame.fd else "0")
-    if frame.fd:
-        text += f"10{int(frame.brs)}{int(frame.esi)}"
-    text += f"{frame.dlc_code:04b}"
-    if frame.data:
-        text += f"{int.from_bytes(frame.data, 'big'):0{8 * len(frame.data)}b}"
-    return text
+        text = f"0{can_id:011b}{rtr}0" + ("" if fd else "0")
+    if fd:
+        text += f"10{int(brs)}{int(esi)}"
+    text += f"{dlc:04b}"
+    at_esi = 36 if extended else 17  # ESI's index: SOF, ID (+ SRR, IDE, ID), RRS..BRS
+    state, before, _ = _stuff_bits(0, int(text[1:at_esi], 2), at_esi - 1)  # from SOF's state
+    state, after, stuffed = _stuff_bits(state, int(text[at_esi:], 2), len(text) - at_esi)
+    crc15 = crc((int(b) for b in text), CRC15_POLY, 15)
+    return _Head(len(text), state, before + after, stuffed, before, crc15)
 
 
-def _stuff_count(text: str, stuff_after_last: bool) -> int:
-    """Dynamic stuff bits of ``text`` from its runs of equal bits: a run of L bits (plus the
-    stuff bit before it, if that one has its value) gets one stuff bit after 5, then one after
-    every 5 more; a stuff bit that ends a run starts the next one (``_dynamic_stuff``'s rule).
-    Only runs of 4 or more bits can take one (4 with such a stuff bit before them)."""
-    n = 0
-    carry_at = -1  # where a run would start that the previous stuff bit joins
-    last = False
-    for m in _RUNS.finditer(text):
-        start, end = m.span()
-        length = end - start + (start == carry_at)
-        if length < 5:
-            continue
-        n += 1 + (length - 5) // 5
-        exact = (length - 5) % 5 == 0
-        carry_at = end if exact else -1
-        last = exact and end == len(text)
-    if last and not stuff_after_last:
-        n -= 1  # FD: no dynamic stuff bit after the last data bit (the fixed one takes its place)
-    return n
-
-
-_RUNS = re.compile(r"0{4,}|1{4,}")
 #: Nominal-rate bits after the CRC delimiter: ACK slot, ACK delimiter, EOF, intermission.
 _TAIL_BITS = 2 + EOF_BITS + INTERMISSION_BITS
 
@@ -434,22 +466,26 @@ _TAIL_BITS = 2 + EOF_BITS + INTERMISSION_BITS
 def exact_bits(frame: Frame) -> tuple[int, int]:
     """(nominal, data) bits of ``frame`` as ``encode`` lays them out, counted without building
     the sequence (the timed bus asks this of every frame; tests/test_wire.py checks it equals
-    ``encode``'s lengths). A CAN FD frame's length needs no CRC: the CRC field is fixed."""
-    header = _header_text(frame)
+    ``encode``'s lengths): the part before the data once per ID (``_head``), the data a byte
+    per step. A CAN FD frame's length needs no CRC: the CRC field is fixed."""
+    head = _head(frame.can_id, frame.extended, frame.remote, frame.fd, frame.brs, frame.esi,
+                 frame.dlc_code)  # fmt: skip
+    state, stuff, stuffed, table = head.state, head.stuff, head.stuffed, _STUFF_BYTE
+    for byte in frame.data:
+        state, n, stuffed = table[state << 8 | byte]
+        stuff += n
+    n_bits = head.n_bits + 8 * len(frame.data)
     if not frame.fd:
-        crc15 = crc((int(b) for b in header), CRC15_POLY, 15)
-        body = header + f"{crc15:015b}"
-        return len(body) + _stuff_count(body, True) + 1 + _TAIL_BITS, 0
+        stuff += _stuff_bits(state, crc15_bytes(frame.data, head.crc15), 15)[1]
+        return n_bits + 15 + stuff + 1 + _TAIL_BITS, 0
+    stuff -= stuffed  # FD: no dynamic stuff bit after the last data bit (a fixed one instead)
     crc_field = 27 if len(frame.data) <= 16 else 32
-    stuff = _stuff_count(header, False)
     if not frame.brs:
-        return len(header) + stuff + crc_field + 1 + _TAIL_BITS, 0
-    esi = 36 if frame.extended else 17  # ESI's index: SOF, ID (+ SRR, IDE, ID), RRS..BRS
+        return n_bits + stuff + crc_field + 1 + _TAIL_BITS, 0
     # ESI .. CRC delimiter run at the data rate; stuff bits inserted before ESI do not
-    slow_stuff = _stuff_count(header[:esi], True)
-    nominal = esi + slow_stuff + _TAIL_BITS
-    data = len(header) - esi + stuff - slow_stuff + crc_field + 1
-    return nominal, data
+    esi = 36 if frame.extended else 17
+    nominal = esi + head.stuff_before_esi + _TAIL_BITS
+    return nominal, n_bits - esi + stuff - head.stuff_before_esi + crc_field + 1
 
 
 def worst_case_bits(frame: Frame) -> tuple[int, int]:
