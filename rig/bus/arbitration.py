@@ -62,7 +62,7 @@ class TxQueueFull(OSError):
         self.node = node
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Transmission:
     """One frame that went over the bus, with its times in ns.
 
@@ -90,7 +90,7 @@ class Transmission:
         return self.free_ns - self.queued_ns
 
 
-@dataclass
+@dataclass(slots=True)
 class _Pending:
     frame: Frame
     seq: int
@@ -217,7 +217,7 @@ class Bus:
             if start >= to_ns:
                 break
             contenders = [n for n in heads if n.queue[0].queued_ns <= start]
-            won = arbitrate([n.queue[0].key for n in contenders])
+            won = arbitrate([n.queue[0].key for n in contenders]) if len(contenders) > 1 else 0
             for k, n in enumerate(contenders):
                 if k != won:
                     n.queue[0].losses += 1

@@ -147,7 +147,7 @@ def crc(bits: Iterable[int], poly: int, width: int, init: int = 0) -> int:
     return reg
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Frame:
     """A data or remote frame as it goes on the wire.
 
@@ -254,7 +254,7 @@ class Bitrates:
         return NS_PER_S // self.data
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class FrameTiming:
     """Where a frame's time goes, in ns from its SOF.
 
@@ -376,6 +376,7 @@ def encode(frame: Frame) -> WireFrame:
     return _wire(body + field + _TAIL, frame.brs, crc_value, width, stuffed)
 
 
+@lru_cache(maxsize=4096)  # frames of a bus take a few lengths, and the timed wire asks often
 def _timing(nominal_bits: int, data_bits: int, rates: Bitrates) -> FrameTiming:
     nominal_ns = nominal_bits * rates.nominal_bit_ns
     data_ns = data_bits * rates.data_bit_ns
@@ -426,7 +427,7 @@ def crc15_bytes(data: bytes, init: int = 0) -> int:
     return reg
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class _Head:
     """SOF .. DLC of a frame (everything before the data), as ``exact_bits`` needs it."""
 

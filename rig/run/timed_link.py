@@ -53,7 +53,7 @@ FRAME_RECOVERY_BITS = 8
 ERROR_RECOVERY_BITS = 11
 
 
-@dataclass
+@dataclass(slots=True)
 class Sent:
     """One frame handed to the wire: who sent it and when (``sent_ns``: the true send time)."""
 
@@ -183,12 +183,12 @@ class TimedLink:
         """A frame the ECU sent, received during tick k: queued ``ecu_exec_s`` after the end of
         EOF of the sensor frame of tick ``answers`` (None: the frame goes with the ECU's last
         answer, as ECU_Status follows the actuator frame of the same sensor frame)."""
-        name = self._by_id.get(msg.arbitration_id, label(to_frame(msg)))
+        frame = to_frame(msg)
+        name = self._by_id.get(msg.arbitration_id) or label(frame)
         if answers is not None or self._last_trigger < 0:
             self._last_trigger = k if answers is None else answers
         trigger = self._sensor.get(self._last_trigger)
         tag = Sent("ecu", name, -1, msg, k)
-        frame = to_frame(msg)
         if trigger is None or trigger.lost:
             self._lose(tag, "no sensor frame reached the ECU")
         elif trigger.done_ns >= 0:
