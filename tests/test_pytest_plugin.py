@@ -107,7 +107,10 @@ def test_hil_run_takes_the_wire_options_of_rig_launch(hil_run: Any) -> None:
 
     sc: dict[str, Any] = {"road": "random", "case": "II", "controller": "qlf", "duration": 0.3}
     traffic = "load:60:0x050,0x051"
-    run = hil_run(traffic=[traffic], ecu_exec_us=250.0, txqueuelen=4, rerun=False, **sc)
+    # wire="timed": auto is timed on rigbus but ideal on the guest's vcan0 (docs/bus.md)
+    run = hil_run(
+        wire="timed", traffic=[traffic], ecu_exec_us=250.0, txqueuelen=4, rerun=False, **sc
+    )
     wire = WireSpec("timed", ecu_exec_s=250e-6, txqueuelen=4, traffic=(traffic,))
     _p, _e, loop = run_offline_hil(Scenario().replace(impl="hil", **sc), wire=wire)
     _p, _e, default = run_offline_hil(
