@@ -33,6 +33,7 @@ from rig.run.launcher import LaunchOptions, launch
 from rig.run.pinning import AUTO_CPU, pin_cpu, release_cpu
 from rig.run.runner import LATE_THRESHOLD_S, wait_until
 from rig.run.sched import DEFAULT_RT_PRIORITY
+from rig.run.spec import WireSpec
 
 #: Targets (issue "Speed"): late fraction <= 1.2 x the empty loop's; rig CPU <= 50 µs per tick.
 TARGET_LATE_RATIO = 1.2
@@ -88,6 +89,11 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--capture", action="store_true", help="also capture the bus (costs CPU)")
+    ap.add_argument(
+        "--wire", choices=("ideal", "timed", "auto"), default="ideal",
+        help="the bus's wire (default ideal: the timed wire's ~340 µs of frames on the wire are"
+        " the modelled bus's time, not the rig's overhead; docs/bus.md)",
+    )  # fmt: skip
     ap.add_argument("--no-rt", action="store_true", help="ordinary scheduling for both")
     ap.add_argument("--paced", type=int, help=argparse.SUPPRESS)  # the empty loop's process
     ap.add_argument("--dt", type=float, default=1e-3, help=argparse.SUPPRESS)
@@ -104,6 +110,7 @@ def main() -> None:
     cpu = pin_cpu(AUTO_CPU)
     release_cpu()
     print(f"real time, {sc.n_ticks} ticks per run, {args.runs} interleaved repeats, {sched}, "
+          f"{args.wire} wire, "
           f"CPU {cpu}; {_load()}", flush=True)  # fmt: skip
     rig_late, empty_late, rig_cpu, ecu_cpu = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="canrig-rt-") as tmp:
@@ -115,12 +122,15 @@ def main() -> None:
         for i in range(args.runs):
             opts = LaunchOptions(
                 bus=args.bus, mode="realtime", capture=args.capture, rerun=False, progress=False,
-                pin=cpu, rt_priority=priority,
+                pin=cpu, rt_priority=priority, wire=WireSpec(args.wire),
             )  # fmt: skip
             run = launch(sc, Path(tmp) / f"rt{i}", opts)
             t, m = run.summary["timing"], run.summary["metrics"]
             empty = run_paced(sc.n_ticks, sc.dt, cpu, priority)
             ecu = t["ecu"]  # the ECU's ecu.json
+            if "late_fraction" not in t:  # the run did not finish: say why, measure the rest
+                print(f"run {i}: incomplete ({run.verdict}: {'; '.join(run.problems)})")
+                continue
             rig_late.append(t["late_fraction"])
             empty_late.append(empty["late_fraction"])
             rig_cpu.append(t["cpu_us_per_tick"] - empty["cpu_us_per_tick"])

@@ -123,6 +123,11 @@ class LaunchSequence:
             release_cpu()
 
     def _start(self, logs: list[IO[bytes]]) -> None:
+        if self.rt_priority is not None and self.server is not None:
+            # the bus server this launch started relays every frame between the plant and
+            # the ECU: left at the ordinary policy, SCHED_FIFO clients on its CPU starve it
+            # (the ECU then timed out waiting for the plant's last frames)
+            set_fifo(self.sched, "bus", self.server.pid, self.rt_priority)
         for name, cmd in self.starts:
             log = open(self.log(name), "wb")
             logs.append(log)

@@ -1,6 +1,7 @@
 """Real-time scheduling of the rig's processes (``rig launch --rt``).
 
-SCHED_FIFO for the plant and the ECU, set by the launcher after it starts them, and
+SCHED_FIFO for the plant, the ECU and the bus server the launch started (it relays their
+frames: left at the ordinary policy, FIFO clients on its CPU starve it), set by the launcher, and
 ``mlockall`` inside each process (``rig.process.lock_memory_if_asked``). Where the system does
 not permit it (no CAP_SYS_NICE, an RLIMIT_RTPRIO of 0), the launcher says so once and the run
 goes on with the ordinary scheduler; the summary records what was in effect. Measured on these
