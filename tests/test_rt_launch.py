@@ -31,7 +31,7 @@ def test_rt_sets_fifo_for_the_plant_the_ecu_and_the_bus_server_it_started(
     )  # fmt: skip
     run = launch(sc, canrig_workdir / "run", opts)
     sched = run.summary["run"]["scheduling"]
-    assert run.summary["complete"]
+    assert run.summary["complete"], run.problems
     if sched["refused"] is None:  # permitted (root, or CAP_SYS_NICE / RLIMIT_RTPRIO)
         want = f"fifo {DEFAULT_RT_PRIORITY}"
         assert sched["policy"] == "fifo"

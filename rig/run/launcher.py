@@ -48,6 +48,13 @@ from rig.run.spec import DEFAULT_TIMEOUT_TICKS, PlantSpec, WireSpec
 from rig.run.timed_link import check_inputs
 from rig.run.validate import check_output_dir, check_run
 
+#: A server a launch starts exits after this long without clients. The launch stops it itself
+#: when the run ends; this only cleans up after a launcher killed with SIGKILL. It must outlast
+#: the processes' start-up: with 10 s, a loaded 2-CPU host had the server exit between the
+#: launcher's bus check and the plant's and the ECU's first connection (they import numba,
+#: pyarrow, rerun), and the run ended before its first tick.
+SERVER_IDLE_EXIT_S = 120.0
+
 
 @dataclass
 class LaunchOptions:
@@ -106,7 +113,7 @@ def resolve_bus(
         parsed = parse_spec(str(parsed))
     handle = None
     if parsed.interface == "rigbus":
-        handle = ensure_server(parsed.channel, idle_exit=10.0, wire_args=wire_args)
+        handle = ensure_server(parsed.channel, idle_exit=SERVER_IDLE_EXIT_S, wire_args=wire_args)
     return parsed, handle
 
 
