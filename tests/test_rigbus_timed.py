@@ -216,6 +216,41 @@ def test_bad_bitrate_is_one_clear_line(tmp_path: Path) -> None:
     assert not (tmp_path / "d.sock").exists()
 
 
+@pytest.mark.parametrize("n", ["-1", "70000"])
+def test_a_txqueuelen_the_welcome_cannot_carry_is_one_clear_line(tmp_path: Path, n: str) -> None:
+    """The welcome carries txqueuelen in 16 bits: 70000 used to kill the server at the first
+    client's hello (struct.error); it is refused before the server binds."""
+    out = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", "bus", "--channel", str(tmp_path / "q.sock"),
+         "--txqueuelen", n],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert f"--txqueuelen {n}" in out.stderr and "65535" in out.stderr
+    assert "Traceback" not in out.stderr and not (tmp_path / "q.sock").exists()
+
+
+def test_a_refusal_reaches_a_client_whose_queue_is_full(tmp_path: Path) -> None:
+    """A refusal is a control packet for one client: queued even past the server's queue
+    limit (a client that reads slowly must still learn that its frame was lost) and not
+    counted as a delivered frame or a drop."""
+    pacer = WirePacer(Bitrates(SLOW_BITRATE, SLOW_BITRATE), txqueuelen=0)
+    with serving(tmp_path / "r.sock", verbose=False, pacer=pacer, queue_limit=1) as srv:
+        tx = can.Bus(interface="rigbus", channel=str(srv.path))
+        try:
+            clients = list(srv._clients)  # noqa: SLF001 - the server's own view of tx
+            (client,) = clients
+            client.queue.extend([b"x"] * 3)  # as if tx had not read: above queue_limit
+            out_before, drops_before = srv.stats.frames_out, srv.stats.drops
+            srv._send_control(client, b"refusal")  # noqa: SLF001
+            assert client.queue[-1] == b"refusal"
+            assert (srv.stats.frames_out, srv.stats.drops) == (out_before, drops_before)
+            assert client.drops == 0
+            client.queue.clear()
+        finally:
+            tx.shutdown()
+
+
 def test_a_launch_takes_a_running_servers_wire_only_when_not_told_otherwise(
     server: BusServer, tmp_path: Path
 ) -> None:

@@ -73,6 +73,8 @@ HELLO_BODY = struct.Struct("<4sHH")  # magic, version, options; then the token (
 WELCOME_BODY = struct.Struct("<4sHHI")  # magic, version, status, client id
 #: After the welcome body (older clients ignore it): the server's wire, rig.bus.pacer.
 WIRE_INFO = struct.Struct("<BIIH")  # kind (0 ideal, 1 timed), nominal / data bit/s, txqueuelen
+#: The largest transmit queue WIRE_INFO can carry (u16); Linux's default is 10.
+MAX_TXQUEUELEN = 0xFFFF
 WELCOME_OK = 0
 WELCOME_VERSION_MISMATCH = 1
 WELCOME_BAD_TOKEN = 2

@@ -187,7 +187,7 @@ class BusServer:
         #: the timed wire (rig.bus.pacer): frames go out at their end of EOF; None: at once
         self.pacer = pacer
         if pacer is not None:
-            pacer.attach(self._fanout, self._deliver)
+            pacer.attach(self._fanout, self._send_control)
         # select() sleeps to the µs; epoll's timeout is whole ms, too coarse for EOF timers
         self._sel = selectors.SelectSelector() if pacer else selectors.DefaultSelector()
         self._clients: list[_Client] = []  # ready clients, in connection order
@@ -553,7 +553,7 @@ class BusServer:
         magic, version, options = p.HELLO_BODY.unpack_from(payload)
         if magic != p.MAGIC:
             raise _BadPacket(f"bad magic {bytes(magic)!r}")
-        cid = self._next_id - 1
+        cid = client.cid  # its number since accept (the capture stats name it so too)
         if client.stream and not hmac.compare_digest(
             bytes(payload[p.HELLO_BODY.size :]), self.token or b"\0"
         ):
@@ -643,6 +643,16 @@ class BusServer:
             return
         self._send_now(client, data)
         self.stats.frames_out += 1
+
+    def _send_control(self, client: _Client, packet: bytes) -> None:
+        """A packet for one client that is no frame (a refusal of the timed wire): never
+        dropped for the queue limit (the client must learn of it), not counted as a frame."""
+        if client.tx_broken:
+            return
+        if client.queue:
+            client.queue.append(packet)
+        else:
+            self._send_now(client, packet)
 
     def _tell_drops(self, client: _Client) -> None:
         """The client can take frames again after drops: its drop total (T_DROPS) first, so

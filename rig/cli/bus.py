@@ -165,11 +165,12 @@ def make_pacer(args: argparse.Namespace) -> WirePacer | None:
     """The timed wire the options ask for (None: ideal); rates from the options, else the DBC."""
     if args.wire == "ideal":
         return None
+    from rig.bus.protocol import MAX_TXQUEUELEN
     from rig.bus.wire import Bitrates
     from rig.comm.dbc import bus_attribute, load_dbc
 
-    if args.txqueuelen < 0:
-        raise RigError(f"--txqueuelen {args.txqueuelen}: give 0 or more frames")
+    if not 0 <= args.txqueuelen <= MAX_TXQUEUELEN:
+        raise RigError(f"--txqueuelen {args.txqueuelen}: give 0 to {MAX_TXQUEUELEN} frames")
     nominal, data = args.bitrate, args.data_bitrate
     if nominal is None or data is None:
         db = load_dbc(args.dbc)

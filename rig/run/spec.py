@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from rig.bus.protocol import MAX_TXQUEUELEN
 from rig.choices import MODES
 from rig.errors import RigError
 from rig.model.scenario import Scenario
@@ -48,8 +49,8 @@ class WireSpec:
             raise RigError(f"wire {self.kind!r} is not valid: use {', '.join(WIRES)}")
         if not 0 <= self.ecu_exec_s < 1.0:
             raise RigError(f"ECU execution time {self.ecu_exec_s} s: give 0 <= it < 1 s")
-        if self.txqueuelen < 0:
-            raise RigError(f"txqueuelen {self.txqueuelen}: give 0 or more frames")
+        if not 0 <= self.txqueuelen <= MAX_TXQUEUELEN:
+            raise RigError(f"txqueuelen {self.txqueuelen}: give 0 to {MAX_TXQUEUELEN} frames")
         for name in ("nominal_bitrate", "data_bitrate"):
             rate = getattr(self, name)
             if rate is not None and (rate <= 0 or 1_000_000_000 % rate):
