@@ -366,24 +366,26 @@ def check_socket_dir(path: Path) -> None:
         )
 
 
-def peer_uid(sock: socket.socket) -> int | None:
-    """The uid of the process at the other end of a Unix socket (SO_PEERCRED), if known."""
+def _peercred(sock: socket.socket) -> tuple[int, int, int] | None:
+    """(pid, uid, gid) of the process at the other end of a Unix socket (SO_PEERCRED)."""
     peercred = getattr(socket, "SO_PEERCRED", None)
     if peercred is None or sock.family != socket.AF_UNIX:
         return None
     creds = sock.getsockopt(socket.SOL_SOCKET, peercred, struct.calcsize("3i"))
-    _pid, uid, _gid = struct.unpack("3i", creds)
-    return int(uid)
+    pid, uid, gid = struct.unpack("3i", creds)
+    return int(pid), int(uid), int(gid)
+
+
+def peer_uid(sock: socket.socket) -> int | None:
+    """The uid of the process at the other end of a Unix socket, if known."""
+    creds = _peercred(sock)
+    return None if creds is None else creds[1]
 
 
 def peer_pid(sock: socket.socket) -> int | None:
-    """The pid of the process at the other end of a Unix socket (SO_PEERCRED), if known."""
-    peercred = getattr(socket, "SO_PEERCRED", None)
-    if peercred is None or sock.family != socket.AF_UNIX:
-        return None
-    creds = sock.getsockopt(socket.SOL_SOCKET, peercred, struct.calcsize("3i"))
-    pid, _uid, _gid = struct.unpack("3i", creds)
-    return int(pid) or None
+    """The pid of the process at the other end of a Unix socket, if known."""
+    creds = _peercred(sock)
+    return (creds[0] or None) if creds is not None else None
 
 
 def load_token(
