@@ -31,7 +31,9 @@ FRAME_FAULTS: list[tuple[str, str]] = [
     ("delay:ECU_Actuator:0.5-0.503:3", "late_answer"),
 ]
 LAUNCHER_FAULTS: list[tuple[str, str]] = [
-    ("spoof:RIG_Sensors:0.5-0.6", "foreign:RIG_Sensors"),
+    # early in the run: the launcher's spoofer reacts on the wall clock, and lockstep runs
+    # ahead of it on a busy host (its copies must reach the plant before the last tick)
+    ("spoof:RIG_Sensors:0.3-0.4", "foreign:RIG_Sensors"),
     ("flood:0x001:0.3-0.9:2000", "foreign_id:001"),
     ("kill:ecu:0.5", "exit:ecu"),
     ("kill:plant:0.5", "exit:plant"),

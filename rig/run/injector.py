@@ -71,7 +71,12 @@ class Injector:
         status = self.codec[n.rig_status]
         sensors = self.codec[n.sensors]
         spoofer = Codec(self.codec.db)[n.sensors]  # a third node's own E2E counter
-        bus = open_bus(self.bus_spec, fd=True)
+        # only the two frames it acts on: behind on a busy one-CPU host, a spoofer that also
+        # read the ECU's frames fell so far back that its copies came after the run had ended
+        watched = [
+            {"can_id": m.frame_id, "can_mask": 0x7FF, "extended": False} for m in (status, sensors)
+        ]
+        bus = open_bus(self.bus_spec, fd=True, can_filters=watched)
         opened: set[int] = set()
         closed: set[int] = set()
         try:
