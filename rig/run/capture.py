@@ -101,7 +101,36 @@ class _SimTime:
                 self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
 
 
-class ServerCapture:
+class _Capture:
+    """What both captures share: the bus they listen on, the plant's simulated time off its
+    status frame (for the progress bar), and the thread that reads the bus (``_run``)."""
+
+    def __init__(
+        self,
+        spec: BusSpec,
+        db_path: Path,
+        path: Path,
+        *,
+        status: tuple[str, str] | None = (RIG_STATUS, "SimTime"),
+    ) -> None:
+        """``status``: the (frame, signal) that carries the plant's simulated time, for the
+        progress bar (a rig map names its own: rig.run.fmu_launch)."""
+        self.spec = spec
+        self.path = path
+        self.bus = open_bus(str(spec), fd=True)
+        self._time = _SimTime(db_path, status)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
+
+    @property
+    def sim_time(self) -> float:
+        return self._time.sim_time
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+
+class ServerCapture(_Capture):
     """rigbus: the server writes every frame it fans out to ``path`` (and the clients' drops
     beside it); this bus only asks for it and follows the status frame for the progress bar.
     The server ends the recording when this bus disconnects, so a killed launcher leaves a
@@ -115,17 +144,8 @@ class ServerCapture:
         *,
         status: tuple[str, str] | None = (RIG_STATUS, "SimTime"),
     ) -> None:
-        self.spec = spec
-        self.path = path
-        self.bus = open_bus(str(spec), fd=True)
-        self._time = _SimTime(db_path, status)
-        self._stop = threading.Event()
+        super().__init__(spec, db_path, path, status=status)
         self._recording = False
-        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
-
-    @property
-    def sim_time(self) -> float:
-        return self._time.sim_time
 
     def start(self) -> None:
         """Recording from now on (returns once the server records), then only status frames
@@ -174,7 +194,7 @@ def open_capture(
     return BusCapture(spec, db_path, path, status=status)
 
 
-class BusCapture:
+class BusCapture(_Capture):
     """Every frame on the bus, written candump ``-L`` to ``path`` as it arrives (in batches of
     at most ``CAPTURE_FLUSH_S``), so the capture survives a launcher that dies. Its socket's
     drops (``SO_RXQ_OVFL`` on vcan: ``KernelBus.dropped``) go to ``capture.clients.json``."""
@@ -187,15 +207,10 @@ class BusCapture:
         *,
         status: tuple[str, str] | None = (RIG_STATUS, "SimTime"),
     ) -> None:
-        """``status``: the (frame, signal) that carries the plant's simulated time, for the
-        progress bar (a rig map names its own: rig.run.fmu_launch)."""
         from rig.monitor.candump import format_log
 
-        self.spec = spec
-        self.path = path
-        self.bus = open_bus(str(spec), fd=True)
+        super().__init__(spec, db_path, path, status=status)
         enlarge_receive_buffer(self.bus)
-        self._time = _SimTime(db_path, status)
         self.count = 0
         self._dropped_written: int | None = None
         self._format = format_log
@@ -203,12 +218,6 @@ class BusCapture:
         self._out = open(path, "w", encoding="ascii")
         self._pending: list[str] = []
         self._flushed = time.monotonic()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
-
-    @property
-    def sim_time(self) -> float:
-        return self._time.sim_time
 
     def start(self) -> None:
         self._write_clients()
