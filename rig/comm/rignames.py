@@ -59,9 +59,6 @@ class RigNames:
     source: str = "(built in)"  # the map file, for error messages
     dbc: str | None = None  # the map's DBC (a run's --dbc may override it)
 
-    def status_signal(self, source: str) -> str:
-        return self.status[source]
-
 
 def default_map_path() -> Path:
     """The built-in rig's map: ``canrig.toml``, package data beside the packaged DBC."""

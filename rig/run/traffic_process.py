@@ -26,11 +26,6 @@ class TrafficReport:
     behind_s: float = 0.0  # worst lateness of a send (the host stalls these vCPUs: docs/machine.md)
 
 
-def merged(sources: list[Source], until_ns: int | None) -> Iterator[tuple[int, str, Frame]]:
-    """Every source's releases in one time order (ties: the order of the sources)."""
-    return heapq.merge(*(s.releases(until_ns) for s in sources), key=lambda r: r[0])
-
-
 def _tagged(s: Source, until_ns: int | None) -> Iterator[tuple[int, str, Frame, str]]:
     for at, name, frame in s.releases(until_ns):
         yield at, name, frame, s.node
