@@ -1,4 +1,5 @@
-"""``--pin auto``: the least busy CPU from /proc/stat deltas, never one another live rig holds."""
+"""``--pin auto``: the least busy CPUs from /proc/stat deltas, never ones another live rig holds;
+lockstep puts the plant apart from the ECU and the bus server, real time keeps them together."""
 
 from __future__ import annotations
 
@@ -14,11 +15,15 @@ from rig.errors import RigError
 from rig.run import pinning
 from rig.run.pinning import (
     AUTO_CPU,
+    PEER_MAX_BUSY,
+    CpuPlan,
     PinRegistry,
     busy_fractions,
     choose_cpu,
+    choose_peer,
     parse_proc_stat,
     pin_cpu,
+    pin_cpus,
     release_cpu,
 )
 
@@ -81,11 +86,13 @@ def test_registry_ignores_and_removes_stale_claims(tmp_path: Path, other_rig: in
     reg.claim(3, other_rig)
     reg.claim(2, gone)
     reg.claim(1, os.getpid())
-    assert reg.claims() == {other_rig: 3, os.getpid(): 1}
+    assert reg.claims() == {other_rig: (3,), os.getpid(): (1,)}
     assert not (tmp_path / "pins" / str(gone)).exists()
-    assert reg.claims(exclude_pid=os.getpid()) == {other_rig: 3}
+    assert reg.claims(exclude_pid=os.getpid()) == {other_rig: (3,)}
+    reg.claim((1, 0), os.getpid())  # a lockstep rig holds two
+    assert reg.claimed(exclude_pid=other_rig) == {0, 1}
     reg.release(os.getpid())
-    assert reg.claims() == {other_rig: 3}
+    assert reg.claims() == {other_rig: (3,)}
 
 
 def test_auto_pin_looks_at_the_machine_and_avoids_other_rigs(
@@ -96,14 +103,14 @@ def test_auto_pin_looks_at_the_machine_and_avoids_other_rigs(
     monkeypatch.setattr(pinning, "allowed_cpus", lambda: [0, 1, 2, 3])
     reg = PinRegistry(tmp_path / "pins")
     assert pin_cpu(AUTO_CPU, registry=reg, sample_s=0.0) == 1  # least busy
-    assert reg.claims() == {os.getpid(): 1}
+    assert reg.claims() == {os.getpid(): (1,)}
     reg.claim(1, other_rig)  # another rig took CPU 1 meanwhile
     assert pin_cpu(AUTO_CPU, registry=reg, sample_s=0.0) == 2  # our own old claim is replaced
-    assert reg.claims() == {other_rig: 1, os.getpid(): 2}
+    assert reg.claims() == {other_rig: (1,), os.getpid(): (2,)}
     release_cpu(reg)
-    assert reg.claims() == {other_rig: 1}
+    assert reg.claims() == {other_rig: (1,)}
     assert pin_cpu(3, registry=reg) == 3  # explicit: claimed too, so auto rigs avoid it
-    assert reg.claims()[os.getpid()] == 3
+    assert reg.claims()[os.getpid()] == (3,)
     with pytest.raises(RigError, match="--pin 7"):
         pin_cpu(7, registry=reg)
     assert pin_cpu(None, registry=reg) is None
@@ -114,3 +121,71 @@ def test_default_registry_lives_in_the_runtime_dir(
 ) -> None:
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
     assert PinRegistry().folder == tmp_path / "canrig" / "pins"
+
+
+def test_lockstep_peer_is_the_next_least_busy_unclaimed_cpu_if_it_is_free_enough() -> None:
+    busy = {0: 0.8, 1: 0.1, 2: 0.25, 3: 0.3}
+    assert choose_peer([0, 1, 2, 3], busy, claimed=(), plant=1) == 2
+    assert choose_peer([0, 1, 2, 3], busy, claimed={2}, plant=1) == 3
+    assert choose_peer([0, 1], busy, claimed=(), plant=1) == 1  # CPU 0 is too busy to help
+    assert busy[0] > PEER_MAX_BUSY >= busy[3]
+    assert choose_peer([0, 1], {0: 0.1, 1: 0.1}, claimed={0}, plant=1) == 1  # held: share
+
+
+def test_auto_pin_spreads_a_lockstep_rig_and_claims_both_cpus(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, other_rig: int
+) -> None:
+    samples = iter([parse_proc_stat(STAT_1), parse_proc_stat(STAT_2)] * 3)
+    monkeypatch.setattr(pinning, "read_sample", lambda path="/proc/stat": next(samples))
+    monkeypatch.setattr(pinning, "allowed_cpus", lambda: [0, 1, 2, 3])
+    reg = PinRegistry(tmp_path / "pins")
+    assert pin_cpus(AUTO_CPU, spread=True, registry=reg, sample_s=0.0) == CpuPlan(1, 2)
+    assert reg.claims() == {os.getpid(): (1, 2)}
+    reg.claim((1, 2), other_rig)  # a second lockstep rig finds 1 and 2 held
+    assert pin_cpus(AUTO_CPU, spread=True, registry=reg, sample_s=0.0) == CpuPlan(3, 3)
+    assert pin_cpus(AUTO_CPU, registry=reg, sample_s=0.0) == CpuPlan(3, 3)  # real time
+    assert pin_cpus(0, spread=True, registry=reg) == CpuPlan(0, 0)  # --pin N: all on N
+    assert pin_cpus(None, spread=True, registry=reg) == CpuPlan()
+
+
+#: /proc/stat of a two-CPU machine 100 jiffies apart: cpu0 10 % busy, cpu1 5 %.
+STAT_TWO = (
+    "cpu0 100 0 50 1000 0 0 0 0 0 0\ncpu1 100 0 50 1000 0 0 0 0 0 0\n",
+    "cpu0 110 0 50 1090 0 0 0 0 0 0\ncpu1 105 0 50 1095 0 0 0 0 0 0\n",
+)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_launch_pins_its_processes_as_planned_and_says_so_in_the_summary(
+    canrig_workdir: Path, monkeypatch: pytest.MonkeyPatch, mode: str
+) -> None:
+    """The plan reaches the processes (their affinity while they run) and the summary."""
+    from rig.model.scenario import Scenario
+    from rig.run.launcher import LaunchOptions, launch
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("spreading needs two CPUs this process may use")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(canrig_workdir))
+    samples = iter([parse_proc_stat(STAT_TWO[0]), parse_proc_stat(STAT_TWO[1])])
+    monkeypatch.setattr(pinning, "read_sample", lambda path="/proc/stat": next(samples))
+    monkeypatch.setattr(pinning, "allowed_cpus", lambda: [0, 1])
+    seen: dict[str, set[int]] = {}
+
+    def look(procs: dict[str, subprocess.Popen[bytes]]) -> None:
+        seen.update({name: os.sched_getaffinity(p.pid) for name, p in procs.items()})
+
+    sc = Scenario().replace(road="bump", case="II", controller="qlf", duration=0.2)
+    opts = LaunchOptions(
+        bus=f"rigbus:{canrig_workdir / 'pin.sock'}", mode=mode, capture=False, rerun=False,
+        progress=False,
+    )  # fmt: skip
+    run = launch(sc, canrig_workdir / "run", opts, on_started=look)
+    assert run.summary["complete"], run.problems
+    want = (
+        {"plant": 1, "ecu": 0, "bus": 0}
+        if mode == "lockstep"
+        else dict.fromkeys(("plant", "ecu", "bus"), 1)
+    )
+    assert run.summary["run"]["scheduling"]["cpus"] == want
+    assert seen == {"plant": {want["plant"]}, "ecu": {want["ecu"]}}

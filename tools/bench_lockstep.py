@@ -3,12 +3,14 @@
 The ceiling is a prototype of the same loop with the cheapest transport there is: the plant's
 ``run_plant`` and the ECU's ``run_ecu`` (the same ``PlantLoop`` and ``EcuCore`` code, the same
 wire model) in two processes joined by a Unix SEQPACKET socket pair, frames as raw bytes
-(4-byte ID, 1 flag byte, the payload), both pinned to the CPU ``rig launch --pin auto`` would
-choose. No server, no python-can client, no capture, no rerun, no records on disk.
+(4-byte ID, 1 flag byte, the payload), pinned as ``rig launch --pin auto`` pins a lockstep
+rig (the plant on one CPU, the ECU on a second; measured: 1.05x both on one). No server, no
+python-can client, no capture, no rerun, no records on disk.
 
 ``rig launch`` runs with capture and rerun on (the default), with the capture only, and with
 ``--no-capture --no-rerun``: the differences are the capture's and the rerun recording's
-parts; and the default once more with ``--pin none``, to show what pinning to one CPU buys.
+parts; and the default once more with ``--pin none`` and with everything on the plant's CPU
+(``--pin N``), to show what the lockstep pinning buys.
 Each repeat runs every variant once, in turn (interleaved, so a noisy neighbour hits them
 alike); the figures are medians of the repeats and the ratio is rig / ceiling. Ticks/s
 are the plant's own (its tick loop only, start-up excluded); CPU per tick is each process's
@@ -37,7 +39,7 @@ from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
 from rig.model.scenario import Scenario
 from rig.run.launcher import LaunchOptions, launch
-from rig.run.pinning import AUTO_CPU, pin, pin_cpu, release_cpu
+from rig.run.pinning import AUTO_CPU, CpuPlan, pin, pin_cpus, release_cpu
 from rig.run.spec import WireSpec
 
 #: Targets (issue "Speed"): the full loop with capture and rerun on, and its ratio to the ceiling.
@@ -80,7 +82,7 @@ class PairBus:
         )  # fmt: skip
 
 
-def ceiling(sc: Scenario, wire: WireSpec, cpu: int | None) -> float:
+def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan) -> float:
     """Ticks/s of the socket-pair prototype (the plant's tick loop only)."""
     from ecu.runtime import run_ecu
     from rig.run.loop import PlantLoop
@@ -100,8 +102,8 @@ def ceiling(sc: Scenario, wire: WireSpec, cpu: int | None) -> float:
         finally:
             os._exit(status)
     ecu_end.close()
-    pin(pid, cpu)
-    pin(os.getpid(), cpu)
+    pin(pid, cpus.of("ecu"))
+    pin(os.getpid(), cpus.of("plant"))
     try:
         loop = PlantLoop(sc, Codec(db), wire=wire)
         bus = PairBus(plant_end)
@@ -145,9 +147,9 @@ def rig(
     return float(t["ticks_per_s"])
 
 
-def _variants(sc: Scenario, wire: WireSpec, cpu: int | None, tmp: Path) -> dict[str, Runner]:
+def _variants(sc: Scenario, wire: WireSpec, cpus: CpuPlan, tmp: Path) -> dict[str, Runner]:
     return {
-        CEILING: lambda: ceiling(sc, wire, cpu),
+        CEILING: lambda: ceiling(sc, wire, cpus),
         "rig launch, capture + rerun": lambda: rig(sc, wire, tmp / "on", capture=True, rerun=True),
         "rig launch, capture, --no-rerun": lambda: rig(
             sc, wire, tmp / "c", capture=True, rerun=False
@@ -158,6 +160,9 @@ def _variants(sc: Scenario, wire: WireSpec, cpu: int | None, tmp: Path) -> dict[
         # does one CPU for plant, ECU and server (--pin auto) still pay here?
         "rig launch, capture + rerun, --pin none": lambda: rig(
             sc, wire, tmp / "free", capture=True, rerun=True, pin=None
+        ),
+        f"rig launch, capture + rerun, --pin {cpus.plant}": lambda: rig(
+            sc, wire, tmp / "one", capture=True, rerun=True, pin=cpus.plant
         ),
     }
 
@@ -175,11 +180,14 @@ def main() -> None:
         f"lockstep over rigbus vs a socket-pair ceiling: {sc.n_ticks} ticks per run, "
         f"{args.repeats} interleaved repeats, medians; {_load()}"
     )
-    cpu = pin_cpu(AUTO_CPU)
+    cpus = pin_cpus(AUTO_CPU, spread=True)  # what the rig's --pin auto chooses now
     release_cpu()
+    print(
+        f"ceiling pinned as --pin auto pins lockstep: plant CPU {cpus.plant}, ECU CPU {cpus.peer}"
+    )
     with tempfile.TemporaryDirectory(prefix="canrig-bench-") as tmp:
         for kind in kinds:
-            variants = _variants(sc, WireSpec(kind=kind), cpu, Path(tmp))
+            variants = _variants(sc, WireSpec(kind=kind), cpus, Path(tmp))
             got: dict[str, list[float]] = {label: [] for label in variants}
             for _ in range(args.repeats):
                 for label, run in variants.items():

@@ -58,9 +58,10 @@ def add_subparser(subparsers: Any) -> None:
                    help="plant-side fault injection, e.g. drop:ECU_Actuator:2.0-2.5")  # fmt: skip
     add_wire_arguments(p)
     p.add_argument("--pin", default="auto", metavar="CPU|auto|none",
-                   help="pin plant, ECU and a bus server started here to one CPU (default auto: "
-                        "the least busy CPU no other rig holds; on an idle machine none can "
-                        "be faster, README 'Pinning')")  # fmt: skip
+                   help="pin plant, ECU and a bus server started here to CPU N, or none "
+                        "(default auto: the least busy CPUs no other rig holds; lockstep puts "
+                        "the plant on one and the ECU and the server on a second, real time "
+                        "all on one; README 'Pinning')")  # fmt: skip
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<name>)")
     p.add_argument("--force", action="store_true", help="replace --out if it holds a run")
     p.add_argument("--rt", action="store_true",
@@ -205,7 +206,7 @@ def _validated(args: argparse.Namespace) -> tuple[list[Scenario], Path]:
     from rig.comm.rignames import rig_names, run_dbc
     from rig.comm.roles import load_checked
     from rig.run.faults import parse_faults
-    from rig.run.launcher import pin_cpu
+    from rig.run.pinning import pin_cpu
     from rig.run.validate import check_output_dir, check_run
 
     if args.no_rerun and (args.rerun or args.spawn or args.connect):

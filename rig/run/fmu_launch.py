@@ -32,7 +32,8 @@ from rig.run.capture import bus_section, clients_section, open_capture, read_cap
 from rig.run.fmu_plant import FmuRun, prepare
 from rig.run.folder import RunFolder, check_destination, commit, discard, stage
 from rig.run.health import ERROR, Finding, assess, problems
-from rig.run.launcher import RunResult, _pin, pin_cpu, resolve_bus
+from rig.run.launcher import RunResult, _pin, resolve_bus
+from rig.run.pinning import pin_cpus
 from rig.run.processes import LaunchSequence
 from rig.run.progress import Progress
 from rig.run.server_wire import check_server_wire
@@ -104,10 +105,10 @@ def launch_fmu(opts: FmuLaunch, folder: Path) -> RunResult:
         parse_fault(f, rigmap)
     check_output_dir(folder)
     check_destination(folder, force=opts.force)  # a used --out is refused before anything runs
-    cpu = pin_cpu(opts.pin)
+    cpus = pin_cpus(opts.pin, spread=opts.mode == "lockstep")
     spec, server = resolve_bus(opts.bus)
     if server is not None:
-        _pin(server.pid, cpu)
+        _pin(server.pid, cpus.of("bus"))
     run_dir = stage(folder, force=opts.force)  # .NAME.partial-PID until the run is whole
     staging = run_dir.path
     spec_file = PlantSpec(opts.scenario.replace(impl="hil")).save(run_dir.spec)
@@ -140,7 +141,7 @@ def launch_fmu(opts: FmuLaunch, folder: Path) -> RunResult:
     seq = LaunchSequence(
         list(cmds.items()), run_dir.log, env, spec, rigmap.dbc,
         rigmap.tick.message, Progress(opts.scenario.duration, opts.progress), rigmap.name,
-        server=server, cpu=cpu, rt_priority=opts.rt_priority, after_start=after_start,
+        server=server, cpus=cpus, rt_priority=opts.rt_priority, after_start=after_start,
         check_bus=lambda bus: check_server_wire(bus, WireSpec(), opts.mode, spec,
                                                 explicit=False),
     )  # fmt: skip

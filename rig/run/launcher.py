@@ -40,7 +40,7 @@ from rig.run.health import EXIT_CODES
 from rig.run.injector import Injector
 from rig.run.pinning import AUTO_CPU as AUTO_CPU  # the CLI's --pin auto
 from rig.run.pinning import pin as _pin
-from rig.run.pinning import pin_cpu
+from rig.run.pinning import pin_cpus
 from rig.run.processes import LaunchSequence
 from rig.run.progress import Progress
 from rig.run.server_wire import check_server_wire, server_wire_args
@@ -77,9 +77,8 @@ class LaunchOptions:
     #: ``rig traffic`` process on the bus)
     wire: WireSpec = field(default_factory=WireSpec)
     #: CPU to pin the plant, the ECU and a bus server started here to (None: no pinning;
-    #: ``AUTO_CPU``: the least busy CPU no other rig holds, rig.run.pinning). One vCPU
-    #: ping-pong is ~5 µs against 25-60 µs across vCPUs (docs/machine.md); measured here:
-    #: lockstep 3300 -> 6200 ticks/s.
+    #: ``AUTO_CPU``: the least busy CPUs no other rig holds, the plant apart from the ECU and
+    #: the server in lockstep, all on one in real time; rig.run.pinning, README "Pinning").
     pin: int | None = -1
     #: SCHED_FIFO priority of the plant and the ECU, and mlockall (None: ordinary scheduling)
     rt_priority: int | None = None
@@ -140,10 +139,10 @@ def launch(
     check_inputs(spec_doc.wire, spec_doc.faults, load_dbc(db), scenario.dt, names)
     check_output_dir(folder)
     check_destination(folder, force=opts.force)  # a used --out is refused before anything runs
-    cpu = pin_cpu(opts.pin)
+    cpus = pin_cpus(opts.pin, spread=opts.mode == "lockstep")
     spec, server = resolve_bus(opts.bus, server_wire_args(spec_doc.wire, opts.mode, db))
     if server is not None:
-        _pin(server.pid, cpu)
+        _pin(server.pid, cpus.of("bus"))
     run = stage(folder, force=opts.force)
     spec_doc.save(run.spec)
     state: dict[str, Any] = {
@@ -205,7 +204,7 @@ def launch(
         starts, run.log, env, spec, db, names.sensors,
         Progress(scenario.duration, opts.progress),
         f"{scenario.road}/{scenario.case}/{scenario.controller}",
-        server=server, cpu=cpu, rt_priority=opts.rt_priority, after_start=after_start,
+        server=server, cpus=cpus, rt_priority=opts.rt_priority, after_start=after_start,
         check_bus=lambda bus: check_server_wire(
             bus, spec_doc.wire, opts.mode, spec, explicit=opts.wire.kind != "auto"
         ),

@@ -1,12 +1,18 @@
-"""Which CPU a rig pins its plant, ECU and bus server to: the least busy one no other rig holds.
+"""Which CPUs a rig pins its plant, ECU and bus server to: the least busy ones no other rig holds.
 
-A ping-pong on one vCPU costs ~5 µs against 25-60 µs across vCPUs (README, "Pinning"), so a
-rig runs its processes on one CPU. ``--pin auto`` picks it by looking at the machine: the busy
-fraction of every allowed CPU over a short window of /proc/stat, skipping CPUs that another
-running rig has claimed in a small registry ($XDG_RUNTIME_DIR/canrig/pins, one file per rig
-process naming its CPU and pid; entries of dead processes are ignored and removed). When
-every CPU is claimed, the least busy one is shared. The choice itself is a pure function
-(``choose_cpu``) of the samples and the claims, so it is tested without a busy machine.
+``--pin auto`` looks at the machine: the busy fraction of every allowed CPU over a short
+window of /proc/stat, skipping CPUs that another running rig has claimed in a small registry
+($XDG_RUNTIME_DIR/canrig/pins, one file per rig process naming its CPUs; entries of dead
+processes are ignored and removed). When every CPU is claimed, the least busy one is shared.
+
+Real time keeps the plant, the ECU and the server on one CPU: a wake-up on the same vCPU costs
+~5 µs against 25-60 µs across vCPUs (docs/machine.md), and that is answer latency. Lockstep
+spreads (``spread``): the plant alone on the least busy CPU, the ECU and the server on a
+second one, so the server's relaying and capture and the ECU's recording overlap the plant's
+work instead of queueing behind it (README, "Pinning": 1.3-1.4x the one-CPU rate measured).
+A second CPU that is claimed, or busier than ``PEER_MAX_BUSY``, is no help: then one CPU.
+The choices are pure functions (``choose_cpu``, ``choose_peer``) of the samples and the
+claims, so they are tested without a busy machine.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import os
 import tempfile
 import time
 from collections.abc import Collection, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from rig.errors import RigError
@@ -24,6 +31,10 @@ from rig.process import pid_alive
 
 #: ``LaunchOptions.pin`` value for "choose for me" (``--pin auto``).
 AUTO_CPU = -1
+#: Busy fraction above which a second CPU would slow a lockstep rig down, not speed it up:
+#: its ECU and server would wait for another tenant's time slices there (a judgement, not
+#: a measurement: the busier CPU is the one the rig did not choose for its plant).
+PEER_MAX_BUSY = 0.5
 #: s of /proc/stat between the two samples of ``--pin auto`` (100 jiffies at USER_HZ = 100).
 SAMPLE_S = 0.1
 #: /proc/stat columns that count as idle: idle, iowait (proc(5)).
@@ -78,6 +89,35 @@ def choose_cpu(
     return min(free, key=lambda c: (busy.get(c, 1.0), -c))
 
 
+def choose_peer(
+    allowed: Sequence[int], busy: Mapping[int, float], claimed: Collection[int], plant: int
+) -> int:
+    """The CPU for a lockstep rig's ECU and bus server: the least busy allowed CPU other than
+    the plant's that no other rig claimed and that is at most ``PEER_MAX_BUSY`` busy; else the
+    plant's own (one CPU, as in real time)."""
+    others = [
+        c for c in sorted(set(allowed))
+        if c != plant and c not in claimed and busy.get(c, 1.0) <= PEER_MAX_BUSY
+    ]  # fmt: skip
+    return min(others, key=lambda c: (busy.get(c, 1.0), -c)) if others else plant
+
+
+@dataclass(frozen=True)
+class CpuPlan:
+    """Where a rig's processes run (None: not pinned): the plant on ``plant``, the ECU and a
+    bus server the launch started on ``peer`` (the plant's CPU, or a second one in lockstep)."""
+
+    plant: int | None = None
+    peer: int | None = None
+
+    def of(self, process: str) -> int | None:
+        """The CPU of a process by its launch name (plant, ecu, bus)."""
+        return self.plant if process == "plant" else self.peer
+
+    def to_dict(self) -> dict[str, int | None]:
+        return {"plant": self.plant, "ecu": self.peer, "bus": self.peer}
+
+
 def read_sample(path: str = "/proc/stat") -> dict[int, tuple[int, int]]:
     """``parse_proc_stat`` of the running machine (empty where /proc is missing)."""
     try:
@@ -87,7 +127,7 @@ def read_sample(path: str = "/proc/stat") -> dict[int, tuple[int, int]]:
 
 
 class PinRegistry:
-    """The CPUs claimed by running rigs: ``<dir>/<pid>`` files holding a CPU number."""
+    """The CPUs claimed by running rigs: ``<dir>/<pid>`` files holding CPU numbers."""
 
     def __init__(self, folder: Path | None = None) -> None:
         if folder is None:
@@ -106,9 +146,9 @@ class PinRegistry:
             finally:
                 fcntl.flock(fh, fcntl.LOCK_UN)
 
-    def claims(self, *, exclude_pid: int | None = None) -> dict[int, int]:
-        """pid -> CPU of live claims; files of dead processes are removed."""
-        out: dict[int, int] = {}
+    def claims(self, *, exclude_pid: int | None = None) -> dict[int, tuple[int, ...]]:
+        """pid -> CPUs of live claims; files of dead processes are removed."""
+        out: dict[int, tuple[int, ...]] = {}
         if not self.folder.is_dir():
             return out
         for entry in self.folder.iterdir():
@@ -116,7 +156,7 @@ class PinRegistry:
                 continue
             pid = int(entry.name)
             try:
-                cpu = int(entry.read_text().strip())
+                cpus = tuple(int(c) for c in entry.read_text().split())
             except (OSError, ValueError):
                 continue
             if not pid_alive(pid):
@@ -124,13 +164,18 @@ class PinRegistry:
                     entry.unlink()
                 continue
             if pid != exclude_pid:
-                out[pid] = cpu
+                out[pid] = cpus
         return out
 
-    def claim(self, cpu: int, pid: int) -> None:
+    def claimed(self, *, exclude_pid: int | None = None) -> set[int]:
+        """Every CPU some live rig other than ``exclude_pid`` holds."""
+        return {c for cpus in self.claims(exclude_pid=exclude_pid).values() for c in cpus}
+
+    def claim(self, cpus: int | Sequence[int], pid: int) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         tmp = self.folder / f".{pid}.tmp"
-        tmp.write_text(f"{cpu}\n")
+        held = [cpus] if isinstance(cpus, int) else list(dict.fromkeys(cpus))
+        tmp.write_text(" ".join(map(str, held)) + "\n")
         tmp.replace(self.folder / str(pid))
 
     def release(self, pid: int) -> None:
@@ -143,19 +188,21 @@ def allowed_cpus() -> list[int]:
     return sorted(os.sched_getaffinity(0))
 
 
-def pin_cpu(
+def pin_cpus(
     choice: int | None,
     *,
+    spread: bool = False,
     registry: PinRegistry | None = None,
     sample_s: float = SAMPLE_S,
-) -> int | None:
-    """The CPU ``LaunchOptions.pin`` names, or None (no pinning, or one CPU only).
+) -> CpuPlan:
+    """The CPUs ``LaunchOptions.pin`` names (see the module docstring for ``spread``).
 
-    ``AUTO_CPU`` looks at the machine (``choose_cpu``) and claims the CPU for this process
-    until ``release_cpu`` or its exit; an explicit CPU is claimed as well, so auto rigs avoid it.
+    ``AUTO_CPU`` looks at the machine (``choose_cpu``, ``choose_peer``) and claims the CPUs for
+    this process until ``release_cpu`` or its exit; an explicit CPU takes every process and is
+    claimed as well, so auto rigs avoid it. None, or one CPU only: nothing pinned.
     """
     if choice is None or not hasattr(os, "sched_setaffinity"):
-        return None
+        return CpuPlan()
     allowed = allowed_cpus()
     reg = registry or PinRegistry()
     pid = os.getpid()
@@ -164,18 +211,35 @@ def pin_cpu(
             raise RigError(f"--pin {choice}: this process may only use CPUs {allowed}")
         with contextlib.suppress(OSError), reg.locked():
             reg.claim(choice, pid)
-        return choice
+        return CpuPlan(choice, choice)
     before = read_sample()
     time.sleep(sample_s)  # a window of the machine's own activity: nothing to wait on instead
     busy = busy_fractions(before, read_sample())
+
+    def plan(claimed: set[int]) -> CpuPlan:
+        cpu = choose_cpu(allowed, busy, claimed)
+        if cpu is None:
+            return CpuPlan()
+        return CpuPlan(cpu, choose_peer(allowed, busy, claimed, cpu) if spread else cpu)
+
     try:
         with reg.locked():
-            cpu = choose_cpu(allowed, busy, set(reg.claims(exclude_pid=pid).values()))
-            if cpu is not None:
-                reg.claim(cpu, pid)
+            got = plan(reg.claimed(exclude_pid=pid))
+            if got.plant is not None and got.peer is not None:
+                reg.claim((got.plant, got.peer), pid)
     except OSError:  # no writable runtime dir: choose without the registry
-        cpu = choose_cpu(allowed, busy, ())
-    return cpu
+        got = plan(set())
+    return got
+
+
+def pin_cpu(
+    choice: int | None,
+    *,
+    registry: PinRegistry | None = None,
+    sample_s: float = SAMPLE_S,
+) -> int | None:
+    """The one CPU of ``pin_cpus`` without spreading (real time, benchmarks), or None."""
+    return pin_cpus(choice, registry=registry, sample_s=sample_s).plant
 
 
 def release_cpu(registry: PinRegistry | None = None) -> None:

@@ -27,8 +27,8 @@ from rig.bus.spec import BusSpec, ServerHandle, open_bus
 from rig.comm.dbc import load_dbc
 from rig.errors import RigError
 from rig.run.capture import BusCapture, ServerCapture
+from rig.run.pinning import CpuPlan, release_cpu
 from rig.run.pinning import pin as _pin
-from rig.run.pinning import release_cpu
 from rig.run.progress import Progress
 from rig.run.sched import Scheduling, set_fifo
 from rig.run.server_wire import other_cpu
@@ -55,7 +55,7 @@ class LaunchSequence:
     label: str
     capture: BusCapture | ServerCapture | None = None
     server: ServerHandle | None = None
-    cpu: int | None = None
+    cpus: CpuPlan = field(default_factory=CpuPlan)
     rt_priority: int | None = None
     #: after every process started (the fault injector, a test's hook); returns a stopper
     after_start: Callable[[Procs], Callable[[], None] | None] | None = None
@@ -123,6 +123,8 @@ class LaunchSequence:
             release_cpu()
 
     def _start(self, logs: list[IO[bytes]]) -> None:
+        if self.server is not None:
+            self.sched.cpus["bus"] = self.cpus.of("bus")
         if self.rt_priority is not None and self.server is not None:
             # the bus server this launch started relays every frame between the plant and
             # the ECU: left at the ordinary policy, SCHED_FIFO clients on its CPU starve it
@@ -139,7 +141,9 @@ class LaunchSequence:
             except OSError as exc:
                 raise RigError(f"cannot start the {name} ({' '.join(cmd)}): {exc}") from None
             # background traffic is another node, not part of the rig: off the rig's CPU
-            _pin(self.procs[name].pid, other_cpu(self.cpu) if name == "traffic" else self.cpu)
+            cpu = other_cpu(self.cpus.plant) if name == "traffic" else self.cpus.of(name)
+            _pin(self.procs[name].pid, cpu)
+            self.sched.cpus[name] = cpu
             if self.rt_priority is not None:
                 set_fifo(self.sched, name, self.procs[name].pid, self.rt_priority)
 

@@ -28,6 +28,8 @@ class Scheduling:
     priority: int = 0
     refused: str | None = None  # why SCHED_FIFO was not set, if it was asked for
     processes: dict[str, str] = field(default_factory=dict)
+    #: the CPU each process was pinned to (None: not pinned; rig.run.pinning)
+    cpus: dict[str, int | None] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
