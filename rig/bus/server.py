@@ -308,28 +308,35 @@ class BusServer:
             self._wake_w.send(b"x")
 
     def serve_forever(self) -> ServerStats:
-        idle_since: float | None = time.monotonic()
+        # The relay's hot loop: one clock read per pass, the timers and the housekeeping only
+        # when something needs them (a pending hello, an accept pause, the pacer, a recording);
+        # measured with tools/bench_rigbus.py (server CPU per relayed frame).
+        monotonic, select, recorders = time.monotonic, self._sel.select, self.recorders
+        now = monotonic()
+        idle_since: float | None = now
         try:
             while not self._stopping:
                 timeout = None
-                now = time.monotonic()
                 if self.idle_exit is not None and idle_since is not None:
                     timeout = idle_since + self.idle_exit - now
                     if timeout <= 0:
                         LOG.info("no clients for %.1f s, exiting", self.idle_exit)
                         break
-                for due in self._timers(now):
-                    timeout = due if timeout is None else min(timeout, due)
-                for key, events in self._sel.select(timeout):
+                timed = bool(self._pending) or self._accept_paused_until is not None
+                timed = timed or self.pacer is not None
+                if timed or recorders.writers:
+                    for due in self._timers(now):
+                        timeout = due if timeout is None else min(timeout, due)
+                for key, events in select(timeout):
                     data = key.data
-                    if isinstance(data, _StatusOwed):
-                        if data.client.status is not None:
-                            self._tell_status(data.client)
-                    elif isinstance(data, _Client):
+                    if type(data) is _Client:
                         if events & selectors.EVENT_WRITE:
                             self._flush(data)
                         if events & selectors.EVENT_READ and data in self._all:
                             self._on_readable(data)
+                    elif isinstance(data, _StatusOwed):
+                        if data.client.status is not None:
+                            self._tell_status(data.client)
                     elif data is None:
                         with contextlib.suppress(OSError):
                             self._wake_r.recv(4096)
@@ -337,12 +344,15 @@ class BusServer:
                         self._accept(data)
                     if self._dead:
                         self._reap()
-                self._expire(time.monotonic())
-                self.recorders.tick(time.monotonic())
+                now = monotonic()
+                if timed or self._pending or self._accept_paused_until is not None:
+                    self._expire(now)
+                if recorders.writers:
+                    recorders.tick(now)
                 if self._all:
                     idle_since = None
                 elif idle_since is None:
-                    idle_since = time.monotonic()
+                    idle_since = now
         finally:
             self.close()
             LOG.info("%s closed: %s", self.path, self.stats)
