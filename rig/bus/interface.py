@@ -129,6 +129,7 @@ class RigBus(BusABC):
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self._stream = self.address.path is None
         self._buf = bytearray(p.MAX_PACKET + 1)
+        self._poll_first = False  # a read found the socket empty: wait before reading
         self._inbuf = bytearray()
         self._ahead: deque[bytes] = deque(maxlen=self.READ_AHEAD_LIMIT)
         self.refused = 0  # frames refused for a full transmit queue (ENOBUFS)
@@ -494,9 +495,17 @@ class RigBus(BusABC):
     def _read_packet(self, timeout: float | None) -> bytes | memoryview | None:
         if self._stream:
             return self._read_stream(timeout)
+        if self._poll_first and timeout != 0:
+            # once a read has found nothing, wait first (poll + read) rather than read, fail
+            # and wait (three system calls and a raised BlockingIOError): in lockstep the
+            # answer is never there yet when a recv starts; a frame already there costs one
+            # poll more (tools/bench_rigbus.py measures the round trip)
+            if not self._wait(timeout):
+                return None
         try:
             n = self._sock.recv_into(self._buf)
         except (BlockingIOError, InterruptedError):
+            self._poll_first = True
             if timeout is not None and timeout <= 0:
                 return None
             if not self._wait(timeout):
