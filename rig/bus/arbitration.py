@@ -186,8 +186,22 @@ class Bus:
         the next arbitration if frames wait; None when idle with nothing queued."""
         if self._current is not None:
             return self._current[1].eof_ns
-        heads = [n.queue[0].queued_ns for n in self._nodes.values() if n.queue]
-        return max(self._free_ns, min(heads)) if heads else None
+        first = self._first_queued()
+        if first is None:
+            return None
+        return first if first > self._free_ns else self._free_ns
+
+    def _first_queued(self) -> int | None:
+        """The earliest queue time of the nodes' heads (None: every queue is empty); a plain
+        loop, as this runs for every event of a timed lockstep run (rig.run.timed_link)."""
+        first = None
+        for n in self._nodes.values():
+            q = n.queue
+            if q:
+                t = q[0].queued_ns
+                if first is None or t < first:
+                    first = t
+        return first
 
     @property
     def busy(self) -> bool:
@@ -210,18 +224,23 @@ class Bus:
                     node.queue.popleft()
                 done.append(tx)
                 self._current = None
-            heads = [n for n in self._nodes.values() if n.queue]
-            if not heads:
+            first = self._first_queued()
+            if first is None:
                 break
-            start = max(self._free_ns, min(n.queue[0].queued_ns for n in heads))
+            start = first if first > self._free_ns else self._free_ns
             if start >= to_ns:
                 break
-            contenders = [n for n in heads if n.queue[0].queued_ns <= start]
-            won = arbitrate([n.queue[0].key for n in contenders]) if len(contenders) > 1 else 0
-            for k, n in enumerate(contenders):
-                if k != won:
-                    n.queue[0].losses += 1
-            winner = contenders[won]
+            contenders = [
+                n for n in self._nodes.values() if n.queue and n.queue[0].queued_ns <= start
+            ]
+            if len(contenders) == 1:
+                winner = contenders[0]
+            else:
+                won = arbitrate([n.queue[0].key for n in contenders])
+                for k, n in enumerate(contenders):
+                    if k != won:
+                        n.queue[0].losses += 1
+                winner = contenders[won]
             head = winner.queue[0]
             aborted = self._corrupt(winner.name, head.frame, start) if self._corrupt else None
             if aborted is None:
