@@ -105,7 +105,7 @@ def run(opts: FmuRun) -> int:
 
     from rig.bus.pacer import bus_wire
     from rig.bus.spec import open_bus
-    from rig.run.runner import TimingReport, run_plant
+    from rig.run.runner import TimingReport, plant_exit_status, run_plant
     from rig.view.recorder import RunRecorder
     from rig.view.signals import SignalFeeder
 
@@ -170,7 +170,4 @@ def run(opts: FmuRun) -> int:
     print(f"plant: {t['ticks_run']}/{t['ticks_planned']} ticks in {t['wall_s']:.2f} s, "
           f"stale {t['stale_ticks']}, fail-safe events {t['failsafe_events']}, "
           f"late {t['late_ticks']}", flush=True)  # fmt: skip
-    if report.bus_error:
-        print(f"plant: error: {report.bus_error}; the ticks run so far are saved", flush=True)
-        return stop.exit_code(otherwise=1)
-    return stop.exit_code()
+    return plant_exit_status(report, stop)

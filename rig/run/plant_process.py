@@ -21,7 +21,7 @@ from rig.comm.rignames import RigNames
 from rig.process import StopFlag, lock_memory_if_asked
 from rig.run.folder import RunFolder
 from rig.run.loop import PlantLoop
-from rig.run.runner import TimingReport, handshake, run_plant
+from rig.run.runner import TimingReport, handshake, plant_exit_status, run_plant
 from rig.run.spec import PlantSpec, check_wire
 from rig.run.wire_report import WireSeries, bus_interface, write_wire_log
 from rig.typechecking import StringPathLike
@@ -175,7 +175,4 @@ def run_plant_process(
     print(f"plant: {t['ticks_run']}/{t['ticks_planned']} ticks in {t['wall_s']:.2f} s, "
           f"stale {t['stale_ticks']}, fail-safe events {t['failsafe_events']}, "
           f"late {t['late_ticks']}, wire {t['wire']['kind']}", flush=True)  # fmt: skip
-    if report.bus_error:
-        print(f"plant: error: {report.bus_error}; the ticks run so far are saved", flush=True)
-        return stop.exit_code(otherwise=1)
-    return stop.exit_code()
+    return plant_exit_status(report, stop)

@@ -22,6 +22,7 @@ import numpy as np
 from rig.comm.codec import Codec, E2EStatus
 from rig.comm.evidence import Evidence
 from rig.errors import RigError
+from rig.process import StopFlag
 from rig.run.loop import Offer, PlantLoop
 from rig.run.spec import REALTIME_ANSWER_BUDGET  # the actuation deadline, one place
 from rig.run.wire_report import loop_wire
@@ -129,6 +130,16 @@ def wait_until(deadline: float) -> float:
     while now < deadline:
         now = perf()
     return now
+
+
+def plant_exit_status(report: TimingReport, stop: StopFlag) -> int:
+    """A plant process's exit status once its files are written: a bus that failed is said in
+    one line and exits 1 (the ticks run so far are saved); else the stop signal's, or 0.
+    The built-in and the FMU plant end the same way."""
+    if report.bus_error:
+        print(f"plant: error: {report.bus_error}; the ticks run so far are saved", flush=True)
+        return stop.exit_code(otherwise=1)
+    return stop.exit_code()
 
 
 class SendCounts(Protocol):
