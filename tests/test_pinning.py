@@ -95,12 +95,18 @@ def test_registry_ignores_and_removes_stale_claims(tmp_path: Path, other_rig: in
     assert reg.claims() == {other_rig: (3,)}
 
 
-def test_auto_pin_looks_at_the_machine_and_avoids_other_rigs(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, other_rig: int
-) -> None:
+@pytest.fixture
+def four_cpus(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The machine of STAT_1 and STAT_2: CPUs 0-3, each auto choice sampling those two."""
     samples = iter([parse_proc_stat(STAT_1), parse_proc_stat(STAT_2)] * 3)
     monkeypatch.setattr(pinning, "read_sample", lambda path="/proc/stat": next(samples))
     monkeypatch.setattr(pinning, "allowed_cpus", lambda: [0, 1, 2, 3])
+
+
+@pytest.mark.usefixtures("four_cpus")
+def test_auto_pin_looks_at_the_machine_and_avoids_other_rigs(
+    tmp_path: Path, other_rig: int
+) -> None:
     reg = PinRegistry(tmp_path / "pins")
     assert pin_cpu(AUTO_CPU, registry=reg, sample_s=0.0) == 1  # least busy
     assert reg.claims() == {os.getpid(): (1,)}
@@ -132,12 +138,10 @@ def test_lockstep_peer_is_the_next_least_busy_unclaimed_cpu_if_it_is_free_enough
     assert choose_peer([0, 1], {0: 0.1, 1: 0.1}, claimed={0}, plant=1) == 1  # held: share
 
 
+@pytest.mark.usefixtures("four_cpus")
 def test_auto_pin_spreads_a_lockstep_rig_and_claims_both_cpus(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, other_rig: int
+    tmp_path: Path, other_rig: int
 ) -> None:
-    samples = iter([parse_proc_stat(STAT_1), parse_proc_stat(STAT_2)] * 3)
-    monkeypatch.setattr(pinning, "read_sample", lambda path="/proc/stat": next(samples))
-    monkeypatch.setattr(pinning, "allowed_cpus", lambda: [0, 1, 2, 3])
     reg = PinRegistry(tmp_path / "pins")
     assert pin_cpus(AUTO_CPU, spread=True, registry=reg, sample_s=0.0) == CpuPlan(1, 2)
     assert reg.claims() == {os.getpid(): (1, 2)}
