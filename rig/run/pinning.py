@@ -114,9 +114,6 @@ class CpuPlan:
         """The CPU of a process by its launch name (plant, ecu, bus)."""
         return self.plant if process == "plant" else self.peer
 
-    def to_dict(self) -> dict[str, int | None]:
-        return {"plant": self.plant, "ecu": self.peer, "bus": self.peer}
-
 
 def read_sample(path: str = "/proc/stat") -> dict[int, tuple[int, int]]:
     """``parse_proc_stat`` of the running machine (empty where /proc is missing)."""
