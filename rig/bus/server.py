@@ -322,9 +322,7 @@ class BusServer:
                     if timeout <= 0:
                         LOG.info("no clients for %.1f s, exiting", self.idle_exit)
                         break
-                timed = bool(self._pending) or self._accept_paused_until is not None
-                timed = timed or self.pacer is not None
-                if timed or recorders.writers:
+                if self._timed() or recorders.writers:
                     for due in self._timers(now):
                         timeout = due if timeout is None else min(timeout, due)
                 for key, events in select(timeout):
@@ -345,7 +343,7 @@ class BusServer:
                     if self._dead:
                         self._reap()
                 now = monotonic()
-                if timed or self._pending or self._accept_paused_until is not None:
+                if self._timed():  # asked again: the pass may have started a pause
                     self._expire(now)
                 if recorders.writers:
                     recorders.tick(now)
@@ -389,6 +387,12 @@ class BusServer:
             yield due
         if (flush := self.recorders.due()) is not None:
             yield max(0.0, flush - now)
+
+    def _timed(self) -> bool:
+        """Something has a deadline: a hello to wait for, an accept pause, the timed wire."""
+        return (
+            bool(self._pending) or self._accept_paused_until is not None or (self.pacer is not None)
+        )
 
     def _expire(self, now: float) -> None:
         """Close connections whose hello is overdue; resume accepting after a pause; deliver
