@@ -7,6 +7,7 @@ frames, so they leave the loop, save their records and exit with 128 + the signa
 from __future__ import annotations
 
 import ctypes
+import errno
 import os
 import signal
 import sys
@@ -49,23 +50,30 @@ def skip_mf4() -> None:
 
 #: Set by ``rig launch --rt`` in the environment of the plant and the ECU: lock memory.
 RT_ENV = "CANRIG_RT"
-MCL_CURRENT, MCL_FUTURE = 1, 2  # linux/mman.h
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4  # linux/mman.h; MCL_ONFAULT since Linux 4.4
 
 
 def lock_memory_if_asked() -> str | None:
-    """With ``CANRIG_RT=1``: ``mlockall`` (no page faults in the 1 kHz loop). Returns None when
-    not asked, "locked", or why it was refused (the process runs on, and says so once)."""
+    """With ``CANRIG_RT=1``: ``mlockall`` (no page is swapped out under the 1 kHz loop). Returns
+    None when not asked, "locked", or why it was refused (the process runs on, and says so once).
+
+    ``MCL_ONFAULT`` locks each new page when it is first touched. Without it, ``MCL_FUTURE``
+    faults in and locks a whole new mapping inside the ``mmap`` call: every 1 MiB arena Python's
+    allocator or pyarrow maps mid-run stalled the loop 1.6–2.8 ms here, and made real time 5
+    times later than with it (docs/machine.md, "Timing"). Kernels before 4.4 refuse the flag
+    (EINVAL): then plain ``MCL_FUTURE``."""
     if os.environ.get(RT_ENV) != "1":
         return None
     if not sys.platform.startswith("linux"):
         return "mlockall is Linux only"
     libc = ctypes.CDLL(None, use_errno=True)
-    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
-        err = ctypes.get_errno()
-        return (
-            f"mlockall refused: {os.strerror(err)} (needs CAP_IPC_LOCK or a higher memlock limit)"
-        )
-    return "locked"
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) == 0:
+        return "locked"
+    err = ctypes.get_errno()
+    if err == errno.EINVAL and libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+        return "locked"
+    err = ctypes.get_errno() if err == errno.EINVAL else err
+    return f"mlockall refused: {os.strerror(err)} (needs CAP_IPC_LOCK or a higher memlock limit)"
 
 
 def pid_alive(pid: int) -> bool:

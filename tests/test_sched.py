@@ -51,3 +51,42 @@ def test_memory_is_locked_only_when_asked(monkeypatch: pytest.MonkeyPatch) -> No
         env=dict(os.environ, **{RT_ENV: "1"}), capture_output=True, text=True, check=True,
     )  # fmt: skip
     assert out.stdout.strip() == "locked" or "mlockall refused" in out.stdout
+
+
+#: A child that locks memory, maps 64 MiB and reports its resident locked memory (kB, the
+#: "Locked" of /proc/self/smaps_rollup) before the map, after it, and after touching 8 MiB of it.
+LOCK_THEN_MAP = """
+import mmap
+from rig.process import lock_memory_if_asked
+def locked_kb():
+    for line in open("/proc/self/smaps_rollup"):
+        if line.startswith("Locked:"):
+            return int(line.split()[1])
+print(lock_memory_if_asked())
+before = locked_kb()
+m = mmap.mmap(-1, 64 << 20)
+mapped = locked_kb()
+for i in range(0, 8 << 20, mmap.PAGESIZE):
+    m[i] = 1
+print(before, mapped, locked_kb())
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mlockall and /proc are Linux's")
+def test_locked_memory_is_locked_on_first_touch_not_at_map() -> None:
+    """A new mapping must not be faulted in whole inside mmap (MCL_FUTURE alone does that: a
+    1.6-2.8 ms stall per arena in the real-time loop, docs/machine.md "Timing"), yet what the
+    process touches is locked."""
+    import resource
+
+    if os.getuid() != 0 and resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] < 128 << 20:
+        pytest.skip("needs root or a memlock limit of 128 MiB to lock a 64 MiB mapping")
+    out = subprocess.run(
+        [sys.executable, "-c", LOCK_THEN_MAP], env=dict(os.environ, **{RT_ENV: "1"}),
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    said, counts = out.stdout.splitlines()
+    assert said == "locked"
+    before, mapped, touched = map(int, counts.split())
+    assert mapped - before < 4 << 10  # kB: the 64 MiB map itself made (almost) nothing resident
+    assert touched - mapped >= 8 << 10  # the 8 MiB touched are resident and locked

@@ -91,19 +91,23 @@ def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan) -> float:
 
     db = load_dbc()
     plant_end, ecu_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    cpu_r, cpu_w = os.pipe()  # the ECU's CPU over its loop, as the rig's ecu.json has it
     pid = os.fork()
     if pid == 0:  # the ECU
         status = 1
         try:
             plant_end.close()
             core = make_ecu_core(sc, Codec(db))
+            cpu0 = time.process_time()
             run_ecu(core, PairBus(ecu_end))  # type: ignore[arg-type]
+            os.write(cpu_w, struct.pack("<d", time.process_time() - cpu0))
             status = 0
         finally:
             os._exit(status)
     ecu_end.close()
     pin(pid, cpus.of("ecu"))
     pin(os.getpid(), cpus.of("plant"))
+    os.close(cpu_w)
     try:
         loop = PlantLoop(sc, Codec(db), wire=wire)
         bus = PairBus(plant_end)
@@ -111,7 +115,13 @@ def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan) -> float:
     finally:
         os.waitpid(pid, 0)
         plant_end.close()
+        said = os.read(cpu_r, 8)
+        os.close(cpu_r)
+        ecu_cpu = struct.unpack("<d", said)[0] if len(said) == 8 else float("nan")
         os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    CPU.setdefault(f"{wire.kind} ceiling", []).append(
+        (rep.cpu_s / rep.ticks_run * 1e6, ecu_cpu / rep.ticks_run * 1e6)
+    )
     return rep.ticks_run / rep.wall_s
 
 
@@ -198,6 +208,8 @@ def main() -> None:
                 med = statistics.median(rates)
                 each = ", ".join(f"{r:.0f}" for r in rates)
                 print(f"  {label:42} {med:8.0f} ticks/s  ({each}); / ceiling {med / top:.2f}")
+            plant, ecu = (statistics.median(c[i] for c in CPU[f"{kind} ceiling"]) for i in (0, 1))
+            print(f"  CPU per tick, ceiling: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
             for (capture, rerun), what in CPU_LABELS.items():
                 cpu_us = CPU.get(f"{kind} {capture} {rerun}", [])
                 plant = statistics.median(c[0] for c in cpu_us)
