@@ -26,7 +26,7 @@ from rig.comm.records import ECU_FIELDS
 from rig.comm.rignames import rig_names, run_dbc
 from rig.comm.roles import check_force_range, load_checked
 from rig.errors import RigError
-from rig.process import StopFlag, lock_memory_if_asked
+from rig.process import StopFlag, lock_memory_if_asked, settle_heap
 from rig.view.entities import Limits
 from rig.view.feeder import TickFeeder
 from rig.view.recorder import RunRecorder
@@ -151,6 +151,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(
         f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True
     )
+    settle_heap()
     cpu0 = time.process_time()
     try:
         end = run_ecu(

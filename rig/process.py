@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import gc
 import os
 import signal
 import sys
@@ -74,6 +75,15 @@ def lock_memory_if_asked() -> str | None:
         return "locked"
     err = ctypes.get_errno() if err == errno.EINVAL else err
     return f"mlockall refused: {os.strerror(err)} (needs CAP_IPC_LOCK or a higher memlock limit)"
+
+
+def settle_heap() -> None:
+    """Collect, then move every object made so far (imports, the DBC, compiled kernels: most
+    of the heap) out of the collector's sight, just before the tick loop: the full collections
+    the loop still triggers then scan only what the run made. Measured: the one full
+    collection of a 3 s real-time run took 0.55-0.9 ms of one tick (docs/machine.md, "Timing")."""
+    gc.collect()
+    gc.freeze()
 
 
 def pid_alive(pid: int) -> bool:

@@ -113,6 +113,7 @@ def main() -> None:
           f"{args.wire} wire, "
           f"CPU {cpu}; {_load()}", flush=True)  # fmt: skip
     rig_late, empty_late, rig_cpu, ecu_cpu = [], [], [], []
+    counts = [0, 0, 0]  # late ticks of the rig, of the empty loop, ticks of each (all runs)
     with tempfile.TemporaryDirectory(prefix="canrig-rt-") as tmp:
         ref = launch(
             sc, Path(tmp) / "lockstep",
@@ -133,6 +134,9 @@ def main() -> None:
                 continue
             rig_late.append(t["late_fraction"])
             empty_late.append(empty["late_fraction"])
+            counts[0] += t["late_ticks"]
+            counts[1] += round(empty["late_fraction"] * t["ticks_run"])
+            counts[2] += t["ticks_run"]
             rig_cpu.append(t["cpu_us_per_tick"] - empty["cpu_us_per_tick"])
             ecu_cpu.append(ecu["cpu_s"] / t["ticks_run"] * 1e6)
             late, lat = t["lateness_us"], t["latency_us"] or {}
@@ -158,6 +162,9 @@ def main() -> None:
         f"(plant beyond pacing {plant:.1f} + ECU {ecu_us:.1f}; target <= {TARGET_CPU_US:.0f}); "
         f"{sched}; {_load()}"
     )
+    # late ticks are rare events: the totals of every run say more than medians of fractions
+    rig_n, empty_n, ticks = counts
+    print(f"late ticks in all runs: rig {rig_n}, empty paced loop {empty_n}, of {ticks} each")
 
 
 if __name__ == "__main__":

@@ -18,8 +18,11 @@ import pyarrow as pa
 from rig.comm.records import empty_record
 from rig.typechecking import FloatArray, StringPathLike
 
-#: Rows per chunk for a 1 kHz record: 0.25 s of simulated time, the most a crash may lose.
-CHUNK_S = 0.25
+#: Simulated time per chunk (s), the most a crash may lose. Small because each chunk costs the
+#: loop one pause: 0.25 s chunks (250 rows) took 0.3-0.5 ms in the tick they were written, and
+#: the plant's and the ECU's fell in the same tick of a real-time run on one CPU and made it
+#: late; 0.05 s chunks take 0.1-0.3 ms and made none (docs/machine.md, "Timing").
+CHUNK_S = 0.05
 
 
 class RecordWriter:
@@ -31,7 +34,9 @@ class RecordWriter:
         self.chunk_rows = max(1, chunk_rows)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._schema = pa.schema([(name, pa.float64()) for name in fields])
-        self._sink = pa.OSFile(str(self.path), "wb")
+        self._file = pa.OSFile(str(self.path), "wb")
+        # one write(2) per chunk at flush, not one per column buffer
+        self._sink = pa.BufferedOutputStream(self._file, 1 << 16)
         self._writer = pa.ipc.new_stream(self._sink, self._schema)
         self._done = 0  # rows of the caller's list already written
         self.closed = False
@@ -55,7 +60,7 @@ class RecordWriter:
             return
         self.write_new(rows, final=True)
         self._writer.close()
-        self._sink.close()
+        self._sink.close()  # flushes, and closes the file under it
         self.closed = True
 
 

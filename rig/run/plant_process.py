@@ -18,7 +18,7 @@ from rig.comm.dbc import load_dbc
 from rig.comm.recordfile import CHUNK_S, RecordWriter
 from rig.comm.records import PLANT_FIELDS
 from rig.comm.rignames import RigNames
-from rig.process import StopFlag, lock_memory_if_asked
+from rig.process import StopFlag, lock_memory_if_asked, settle_heap
 from rig.run.folder import RunFolder
 from rig.run.loop import PlantLoop
 from rig.run.runner import TimingReport, handshake, plant_exit_status, run_plant
@@ -151,6 +151,7 @@ def run_plant_process(
     bus = open_bus(bus_spec, fd=True, can_filters=filters)
     print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "
           f"{spec.mode} on {bus_spec}, {wire.kind} wire", flush=True)  # fmt: skip
+    settle_heap()
     try:
         try:
             if wait_ecu_s > 0:
