@@ -26,6 +26,7 @@ from rig.run.pinning import (
     pin_cpus,
     release_cpu,
 )
+from rig.run.sched import BUSY_POLL_US
 
 #: Two /proc/stat samples (proc(5) columns: user nice system idle iowait irq softirq steal ...).
 STAT_1 = """cpu  400 0 200 4000 0 0 0 0 0 0
@@ -193,3 +194,8 @@ def test_a_launch_pins_its_processes_as_planned_and_says_so_in_the_summary(
     )
     assert run.summary["run"]["scheduling"]["cpus"] == want
     assert seen == {"plant": {want["plant"]}, "ecu": {want["ecu"]}}
+    # the lockstep plant alone on its CPU spins for its answers, and says so (rig.bus.busypoll)
+    spin = BUSY_POLL_US if mode == "lockstep" else 0
+    assert run.summary["run"]["scheduling"]["busy_poll_us"] == spin
+    said = (run.folder / "plant.log").read_text()
+    assert (f"busy poll {spin} µs" in said) is (spin > 0)

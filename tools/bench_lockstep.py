@@ -5,7 +5,10 @@ The ceiling is a prototype of the same loop with the cheapest transport there is
 wire model) in two processes joined by a Unix SEQPACKET socket pair, frames as raw bytes
 (4-byte ID, 1 flag byte, the payload), pinned as ``rig launch --pin auto`` pins a lockstep
 rig (the plant on one CPU, the ECU on a second; measured: 1.05x both on one). No server, no
-python-can client, no capture, no rerun, no records on disk.
+python-can client, no capture, no rerun, no records on disk. The issue's ratio is against that
+prototype as it was first kept; as ``rig launch``'s plant alone on its CPU busy-polls for its
+answers (``rig.bus.busypoll``), the prototype is run so too and printed beside it, and the
+ratio to it is printed as well. A busy-polling plant's CPU per tick includes its spinning.
 
 ``rig launch`` runs with capture and rerun on (the default), with the capture only, and with
 ``--no-capture --no-rerun``: the differences are the capture's and the rerun recording's
@@ -22,6 +25,7 @@ to them. Usage: ``python tools/bench_lockstep.py [--duration S] [--repeats N]
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import select
 import socket
@@ -35,17 +39,20 @@ from pathlib import Path
 
 import can
 
+from rig.bus import busypoll
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
 from rig.model.scenario import Scenario
 from rig.run.launcher import LaunchOptions, launch
 from rig.run.pinning import AUTO_CPU, CpuPlan, pin, pin_cpus, release_cpu
+from rig.run.sched import busy_poll_us
 from rig.run.spec import WireSpec
 
 #: Targets (issue "Speed"): the full loop with capture and rerun on, and its ratio to the ceiling.
 TARGET_TICKS_S = 10_000
 TARGET_RATIO = 0.8
 CEILING = "ceiling (socket pair, same loop)"
+CEILING_SPIN = "ceiling, plant busy-polling as the rig's"
 Runner = Callable[[], float]
 
 #: The prototype's packet: arbitration ID, flags (bit 0 extended, 1 FD, 2 BRS), then the data.
@@ -55,12 +62,14 @@ PAIR_HEADER = struct.Struct("<IB")
 class PairBus:
     """The least a loop needs of a bus: ``send`` and ``recv`` over one SEQPACKET socket."""
 
-    def __init__(self, sock: socket.socket) -> None:
+    def __init__(self, sock: socket.socket, busy_poll_us: float = 0.0) -> None:
         self.sock = sock
         sock.setblocking(False)
         self._poll = select.poll()
         self._poll.register(sock, select.POLLIN)
         self._buf = bytearray(80)
+        self._busy_s = busy_poll_us * 1e-6
+        self._readable = functools.partial(self._poll.poll, 0)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         flags = msg.is_extended_id | msg.is_fd << 1 | msg.bitrate_switch << 2
@@ -70,9 +79,12 @@ class PairBus:
         try:
             n = self.sock.recv_into(self._buf)
         except BlockingIOError:
-            ms = -1 if timeout is None else max(0, int(timeout * 1000 + 0.999))
-            if not timeout or not self._poll.poll(ms):
-                return None
+            spin_s = busypoll.split(self._busy_s, timeout)
+            if not (spin_s and busypoll.spin(self._readable, spin_s)):
+                left = None if timeout is None else timeout - spin_s
+                ms = -1 if left is None else max(0, int(left * 1000 + 0.999))
+                if not timeout or not self._poll.poll(ms):
+                    return None
             n = self.sock.recv_into(self._buf)
         fid, flags = PAIR_HEADER.unpack_from(self._buf)
         return can.Message(
@@ -82,8 +94,9 @@ class PairBus:
         )  # fmt: skip
 
 
-def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan) -> float:
-    """Ticks/s of the socket-pair prototype (the plant's tick loop only)."""
+def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan, busy_poll_us: int = 0) -> float:
+    """Ticks/s of the socket-pair prototype (the plant's tick loop only); ``busy_poll_us``: the
+    plant spins for its answers as the rig's does (``rig.bus.busypoll``)."""
     from ecu.runtime import run_ecu
     from rig.run.loop import PlantLoop
     from rig.run.runner import run_plant
@@ -110,7 +123,7 @@ def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan) -> float:
     os.close(cpu_w)
     try:
         loop = PlantLoop(sc, Codec(db), wire=wire)
-        bus = PairBus(plant_end)
+        bus = PairBus(plant_end, busy_poll_us)
         rep = run_plant(loop, bus)  # type: ignore[arg-type]
     finally:
         os.waitpid(pid, 0)
@@ -119,7 +132,7 @@ def ceiling(sc: Scenario, wire: WireSpec, cpus: CpuPlan) -> float:
         os.close(cpu_r)
         ecu_cpu = struct.unpack("<d", said)[0] if len(said) == 8 else float("nan")
         os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
-    CPU.setdefault(f"{wire.kind} ceiling", []).append(
+    CPU.setdefault(f"{wire.kind} ceiling{' spin' if busy_poll_us else ''}", []).append(
         (rep.cpu_s / rep.ticks_run * 1e6, ecu_cpu / rep.ticks_run * 1e6)
     )
     return rep.ticks_run / rep.wall_s
@@ -158,8 +171,10 @@ def rig(
 
 
 def _variants(sc: Scenario, wire: WireSpec, cpus: CpuPlan, tmp: Path) -> dict[str, Runner]:
+    spin = busy_poll_us("lockstep", cpus.plant, cpus.peer)  # what rig launch gives its plant
     return {
         CEILING: lambda: ceiling(sc, wire, cpus),
+        CEILING_SPIN: lambda: ceiling(sc, wire, cpus, spin),
         "rig launch, capture + rerun": lambda: rig(sc, wire, tmp / "on", capture=True, rerun=True),
         "rig launch, capture, --no-rerun": lambda: rig(
             sc, wire, tmp / "c", capture=True, rerun=False
@@ -203,13 +218,17 @@ def main() -> None:
                 for label, run in variants.items():
                     got[label].append(run())
             top = statistics.median(got[CEILING])
+            top_spin = statistics.median(got[CEILING_SPIN])
             print(f"{kind} wire ({_load()}):")
             for label, rates in got.items():
                 med = statistics.median(rates)
                 each = ", ".join(f"{r:.0f}" for r in rates)
-                print(f"  {label:42} {med:8.0f} ticks/s  ({each}); / ceiling {med / top:.2f}")
-            plant, ecu = (statistics.median(c[i] for c in CPU[f"{kind} ceiling"]) for i in (0, 1))
-            print(f"  CPU per tick, ceiling: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
+                print(f"  {label:42} {med:8.0f} ticks/s  ({each}); / ceiling {med / top:.2f},"
+                      f" / busy-polling ceiling {med / top_spin:.2f}")  # fmt: skip
+            for key, what in ((f"{kind} ceiling", "ceiling"),
+                              (f"{kind} ceiling spin", "ceiling busy-polling")):  # fmt: skip
+                plant, ecu = (statistics.median(c[i] for c in CPU[key]) for i in (0, 1))
+                print(f"  CPU per tick, {what}: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
             for (capture, rerun), what in CPU_LABELS.items():
                 cpu_us = CPU.get(f"{kind} {capture} {rerun}", [])
                 plant = statistics.median(c[0] for c in cpu_us)

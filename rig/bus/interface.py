@@ -15,6 +15,7 @@ from __future__ import annotations
 import array
 import contextlib
 import errno
+import functools
 import os
 import select
 import socket
@@ -29,6 +30,7 @@ import can
 from can import BusABC, CanProtocol
 from can.typechecking import AutoDetectedConfig, CanFilters
 
+from rig.bus import busypoll
 from rig.bus import protocol as p
 from rig.bus.server import server_running
 from rig.errors import RigError
@@ -76,6 +78,8 @@ class RigBus(BusABC):
     :param connect_timeout: seconds to wait for the server's answer to the hello.
     :param token: the TCP listener's token (default: $CANRIG_BUS_TOKEN, docs/security.md).
     :param token_file: a file (mode 0600) holding it (default: $CANRIG_BUS_TOKEN_FILE).
+    :param busy_poll_us: before a blocking ``recv`` waits, spin on the socket for up to this
+        many µs (``rig.bus.busypoll``; 0: never). For a reader with a CPU to itself.
 
     A Unix socket must sit in a directory only its user can write, and the server must run
     as the same user (``SO_PEERCRED``): another user's server is refused, not talked to.
@@ -110,6 +114,7 @@ class RigBus(BusABC):
         connect_timeout: float = 2.0,
         token: str | bytes | None = None,
         token_file: str | None = None,
+        busy_poll_us: float = 0.0,
         **kwargs: Any,
     ) -> None:
         try:
@@ -155,6 +160,8 @@ class RigBus(BusABC):
         self._sock = self._connect(connect_timeout)
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
+        self._busy_s = max(0.0, float(busy_poll_us)) * 1e-6
+        self._readable = functools.partial(self._poll.poll, 0)
         self._accept: _Accept = None  # set by _apply_filters (BusABC.__init__ calls it)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
@@ -547,6 +554,13 @@ class RigBus(BusABC):
             inbuf += data
 
     def _wait(self, timeout: float | None, events: int = select.POLLIN) -> bool:
+        if events == select.POLLIN and (spin_s := busypoll.split(self._busy_s, timeout)):
+            if busypoll.spin(self._readable, spin_s):
+                return True
+            if timeout is not None:
+                timeout -= spin_s
+                if timeout <= 0:
+                    return False
         ms = -1 if timeout is None else max(0, int(timeout * 1000 + 0.999))
         if events != select.POLLIN:
             poller = select.poll()

@@ -8,6 +8,9 @@ it lies within ~120 ns of a microsecond boundary. ``KernelBus`` is python-can's 
 change: each message's ``timestamp`` is a ``KernelTime``, the same float that also carries the
 kernel's integer nanoseconds (``.ns``), which ``rig.monitor.candump.timeval_of`` uses.
 
+``busy_poll_us`` spins on the socket before a blocking receive waits, as the rigbus bus does
+(``rig.bus.busypoll``).
+
 It also counts the socket's drops: ``SO_RXQ_OVFL`` is switched on, and ``dropped`` is the
 kernel's drop total of this socket (frames lost on its full receive queue) as the last
 received frame carried it, like the rigbus bus's ``dropped`` and candump's DROPCOUNT.
@@ -24,6 +27,8 @@ import can
 from can.interfaces.socketcan import SocketcanBus
 from can.interfaces.socketcan.constants import SO_TIMESTAMPNS
 from can.interfaces.socketcan.socketcan import capture_message
+
+from rig.bus import busypoll
 
 #: ``struct timespec`` as the kernel hands it in the control message (python-can's layout).
 _TIMESPEC = struct.Struct("@ll")
@@ -81,8 +86,9 @@ class KernelBus(SocketcanBus):
     ``_recv_internal`` is python-can 4.6.1's, reading the socket through a ``_StampTap``.
     ``dropped``: the kernel's drop total of this socket (``SO_RXQ_OVFL``)."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, busy_poll_us: float = 0.0, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self._busy_s = max(0.0, float(busy_poll_us)) * 1e-6
         self.dropped = 0
         try:
             self.socket.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
@@ -90,7 +96,15 @@ class KernelBus(SocketcanBus):
         except OSError:
             self.counts_drops = False
 
+    def _readable(self) -> bool:
+        return bool(select.select([self.socket], [], [], 0)[0])
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if spin_s := busypoll.split(self._busy_s, timeout):
+            if busypoll.spin(self._readable, spin_s):
+                timeout = 0
+            elif timeout is not None:
+                timeout = max(0.0, timeout - spin_s)
         try:
             ready, _, _ = select.select([self.socket], [], [], timeout)
         except OSError as error:

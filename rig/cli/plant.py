@@ -52,6 +52,11 @@ def add_subparser(subparsers: Any) -> None:
     )  # fmt: skip
     p.add_argument("--wait-ecu", type=float, default=10.0, help="s to wait for an ECU (0: none)")
     p.add_argument("--out", type=Path, default=None, help="folder for the record, plant.json")
+    p.add_argument(
+        "--busy-poll-us", type=int_at_least(0), default=0, metavar="US",
+        help="spin up to US µs on the bus for each answer before blocking: for a plant with a"
+        " CPU to itself (rig launch sets it for lockstep with --pin auto; default 0)",
+    )  # fmt: skip
     add_fmu_arguments(p)
     add_wire_arguments(p)
     add_rerun_arguments(p)
@@ -158,5 +163,5 @@ def run(args: argparse.Namespace) -> int:
     out = RunFolder.at(args.out) if args.out is not None else None
     return run_plant_process(
         spec, bus_spec=args.bus, dbc=dbc, out=out, rerun=rerun, wait_ecu_s=args.wait_ecu,
-        names=names,
+        names=names, busy_poll_us=args.busy_poll_us,
     )  # fmt: skip

@@ -43,6 +43,7 @@ from rig.run.pinning import pin as _pin
 from rig.run.pinning import pin_cpus
 from rig.run.processes import LaunchSequence
 from rig.run.progress import Progress
+from rig.run.sched import busy_poll_us
 from rig.run.server_wire import check_server_wire, server_wire_args
 from rig.run.spec import DEFAULT_TIMEOUT_TICKS, PlantSpec, WireSpec
 from rig.run.timed_link import check_inputs
@@ -170,9 +171,11 @@ def launch(
         "--record", str(run.ecu_record), "--stats", str(run.ecu_report),
         "--rrd-dir", str(run.path), *rerun_args, *opts.extra_ecu_args,
     ]  # fmt: skip
+    busy_poll = busy_poll_us(opts.mode, cpus.plant, cpus.peer)
     plant_cmd = [
         sys.executable, "-m", "rig.cli.main", "plant", *common,
         "--spec", str(run.spec), "--out", str(run.path), *rerun_args,
+        *(["--busy-poll-us", str(busy_poll)] if busy_poll else []),
     ]  # fmt: skip
     starts = [("ecu", ecu_cmd), ("plant", plant_cmd)]
     if opts.mode == "realtime" and opts.wire.traffic:
@@ -209,6 +212,7 @@ def launch(
             bus, spec_doc.wire, opts.mode, spec, explicit=opts.wire.kind != "auto"
         ),
     )  # fmt: skip
+    seq.sched.busy_poll_us = busy_poll
     try:
         if opts.capture:
             seq.capture = open_capture(spec, db, run.capture, status=(names.rig_status,

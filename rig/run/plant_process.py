@@ -106,9 +106,11 @@ def run_plant_process(
     rerun: RerunOptions,
     wait_ecu_s: float,
     names: RigNames | None = None,
+    busy_poll_us: int = 0,
 ) -> int:
     """Run the plant on ``bus_spec`` (frames named by ``names``: a rig map's, default the
-    built-in one); returns the process exit status."""
+    built-in one); returns the process exit status. ``busy_poll_us``: the bus spins that long
+    for each answer before it blocks (``rig.bus.busypoll``)."""
     from rig.bus.spec import open_bus
 
     scenario = spec.scenario
@@ -148,9 +150,11 @@ def run_plant_process(
     n = loop.names
     ids = [codec[name].frame_id for name in (n.actuator, n.ecu_status, n.sensors, n.rig_status)]
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
-    bus = open_bus(bus_spec, fd=True, can_filters=filters)
+    spin = {"busy_poll_us": busy_poll_us} if busy_poll_us else {}
+    bus = open_bus(bus_spec, fd=True, can_filters=filters, **spin)
     print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "
-          f"{spec.mode} on {bus_spec}, {wire.kind} wire", flush=True)  # fmt: skip
+          f"{spec.mode} on {bus_spec}, {wire.kind} wire"
+          + (f", busy poll {busy_poll_us} µs" if busy_poll_us else ""), flush=True)  # fmt: skip
     settle_heap()
     try:
         try:
