@@ -147,11 +147,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         if len(core.rows) % 100 == 0 and args.connect is not None:
             feeder().feed(core.rows, wall_time=wall)
 
+    # before the bus is open: frames the plant sends meanwhile would queue unread (its
+    # handshake repeats RIG_Status every 10 ms, and each would get an answer)
+    settle_heap()
     bus = open_bus(args.bus, fd=True, can_filters=filters)
     print(
         f"ecu: {args.controller} case {args.case} on {args.bus}, waiting for the plant", flush=True
     )
-    settle_heap()
     cpu0 = time.process_time()
     try:
         end = run_ecu(

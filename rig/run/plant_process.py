@@ -151,11 +151,11 @@ def run_plant_process(
     ids = [codec[name].frame_id for name in (n.actuator, n.ecu_status, n.sensors, n.rig_status)]
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
     spin = {"busy_poll_us": busy_poll_us} if busy_poll_us else {}
+    settle_heap()  # before the bus is open, as the ECU does (nothing queues unread meanwhile)
     bus = open_bus(bus_spec, fd=True, can_filters=filters, **spin)
     print(f"plant: {scenario.road} case {scenario.case}, {scenario.duration:g} s, "
           f"{spec.mode} on {bus_spec}, {wire.kind} wire"
           + (f", busy poll {busy_poll_us} µs" if busy_poll_us else ""), flush=True)  # fmt: skip
-    settle_heap()
     try:
         try:
             if wait_ecu_s > 0:
