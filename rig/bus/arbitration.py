@@ -191,6 +191,18 @@ class Bus:
             return None
         return first if first > self._free_ns else self._free_ns
 
+    def next_step_ns(self) -> int | None:
+        """Where to ``advance`` to for the bus's next change of its own: the end of EOF of the
+        frame on the wire, else 1 ns past the next arbitration (``advance`` leaves one due
+        exactly at its end for later sends to join), None when idle with nothing queued.
+        ``next_event_ns`` and ``busy`` in one call, for the timed link's event loop."""
+        if self._current is not None:
+            return self._current[1].eof_ns
+        first = self._first_queued()
+        if first is None:
+            return None
+        return (first if first > self._free_ns else self._free_ns) + 1
+
     def _first_queued(self) -> int | None:
         """The earliest queue time of the nodes' heads (None: every queue is empty); a plain
         loop, as this runs for every event of a timed lockstep run (rig.run.timed_link)."""

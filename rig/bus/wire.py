@@ -413,6 +413,8 @@ def _stuff_bits(state: int, value: int, n_bits: int) -> tuple[int, int, bool]:
 #: ``_stuff_bits`` of every byte from every state, at ``state << 8 | byte``: the data field
 #: goes through the stuffing rule a byte per step (a 32-byte frame in ~3 µs, not ~15).
 _STUFF_BYTE = tuple(_stuff_bits(s, b, 8) for s in range(8) for b in range(256))
+#: ... and of every 7-bit value, at ``state << 7 | value``: a CRC-15 is 8 + 7 bits.
+_STUFF_7 = tuple(_stuff_bits(s, b, 7) for s in range(8) for b in range(128))
 #: CRC-15 of one byte from a zero register: byte-wise CRC, ``reg << 8 ^ T[reg >> 7 ^ byte]``
 #: (the usual table-driven form of ``crc``, equal to it bit for bit; tests/test_wire.py).
 _CRC15_BYTE = tuple(crc(_id_bits(b, 8), CRC15_POLY, 15) for b in range(256))
@@ -477,7 +479,9 @@ def exact_bits(frame: Frame) -> tuple[int, int]:
         stuff += n
     n_bits = head.n_bits + 8 * len(frame.data)
     if not frame.fd:
-        stuff += _stuff_bits(state, crc15_bytes(frame.data, head.crc15), 15)[1]
+        crc = crc15_bytes(frame.data, head.crc15)
+        state, n, _ = table[state << 8 | crc >> 7]
+        stuff += n + _STUFF_7[state << 7 | (crc & 0x7F)][1]
         return n_bits + 15 + stuff + 1 + _TAIL_BITS, 0
     stuff -= stuffed  # FD: no dynamic stuff bit after the last data bit (a fixed one instead)
     crc_field = 27 if len(frame.data) <= 16 else 32

@@ -118,13 +118,15 @@ class TimedLink:
                 return worst_case_timing(f, rates)
             return timing(f, rates)
 
-        self.bus = Bus(self.rates, timing=frame_timing, corrupt=self._corrupt)
+        self.faults = tuple(f for f in faults if f.on_wire)
+        # no wire faults: the model need not ask of every attempt whether one destroys it
+        corrupt = self._corrupt if self.faults else None
+        self.bus = Bus(self.rates, timing=frame_timing, corrupt=corrupt)
         self.fc: dict[str, em.FaultConfinement] = {}
         self.sources = parse_all(spec.traffic, db, self.rates)
         for node in (self.plant_node, self.ecu_node, *(s.node for s in self.sources)):
             self.bus.add_node(node, spec.txqueuelen)
             self.fc[node] = em.FaultConfinement()
-        self.faults = tuple(f for f in faults if f.on_wire)
         for f in self.faults:
             if f.kind == "busoff" and f.frame not in self.fc:
                 raise RigError(
@@ -250,12 +252,10 @@ class TimedLink:
             t = until
             if fut and fut[0][0] < t:
                 t = fut[0][0]
-            nxt = bus.next_event_ns()
-            busy = bus.busy
-            if nxt is not None:
-                nxt = nxt if busy else nxt + 1  # +1 ns: an arbitration due at nxt takes place
-                t = min(t, nxt)
-            idle = bool(self._recovery) and not busy
+            nxt = bus.next_step_ns()
+            if nxt is not None and nxt < t:
+                t = nxt
+            idle = bool(self._recovery) and not bus.busy
             if idle:
                 t = min(t, bus.now_ns + self._recovery_left())
             before = bus.now_ns
