@@ -300,3 +300,37 @@ def test_rig_sim_auto_is_timed_only_when_asked(capsys: pytest.CaptureFixture[str
     assert main(argv) == 0
     wire = json.loads(capsys.readouterr().out)["timing"]["wire"]
     assert (wire["kind"], wire["nominal_bitrate"]) == ("timed", 250_000)
+
+
+def test_a_spare_handshake_answer_takes_no_wire_time_in_tick_0() -> None:
+    """An ECU that read three handshake frames at once answers all (ECU_Status, state init);
+    the spare two reach the plant in tick 0. They belong to the handshake, which the model does
+    not carry: tick 0 keeps the offline run's wire timing, so lockstep still equals ``rig sim``
+    (carried, they pushed tick 0's actuator frame past its deadline: a stale tick)."""
+    from rig.comm.codec import Codec
+    from rig.run.loop import Offer, PlantLoop
+    from rig.run.sim import make_ecu_core
+
+    sc = Scenario(road="bump", case="II", controller="qlf", duration=0.05, impl="hil")
+    wire = WireSpec(kind="timed").resolved(interface="rigbus")
+    reference, _, offline = run_offline_hil(sc, wire=wire)
+    db = load_dbc()
+    loop = PlantLoop(sc, Codec(db), wire=wire)
+    ecu = make_ecu_core(sc, Codec(db), loop.names)
+    spares = [ecu.status_message() for _ in range(2)]  # answers to RIG_Status(init)
+    for k in range(loop.n_ticks):
+        plan = loop.begin_tick(k)
+        if k == 0:
+            assert [loop.offer(m, 0) for m in spares] == [Offer.IGNORED] * 2
+        fresh = False
+        for msg in plan.frames:
+            for answer in ecu.on_message(msg):
+                fresh = loop.offer(answer, k) is Offer.FRESH or fresh
+        loop.finish_tick(k, fresh)
+    assert loop.health.stale_ticks == 0
+    assert loop.link is not None and offline.link is not None
+    assert loop.link.stats.frames == offline.link.stats.frames
+    assert list(loop.link.stats.answer_ns) == list(offline.link.stats.answer_ns)
+    got = loop.record()
+    for name, values in reference.items():
+        np.testing.assert_array_equal(got[name], values, err_msg=name)

@@ -186,6 +186,8 @@ class PlantLoop:
         self._echo, self._echo_mask, (self._force_f, self._force_r) = n.echo, n.echo_mask, n.forces
         self._ecu_state = n.ecu_state
         self._ecu_refused = choice(self._ecu_status.message, n.ecu_state, "failsafe_e2e")
+        self._ecu_init = choice(self._ecu_status.message, n.ecu_state, "init")
+        self._handshake_answer = False  # the last ECU_Status was in state init (see below)
         self.status_every = max(1, round(codec.cycle_time_s(n.rig_status) / self.dt))
         self.health = HealthCounters()
         #: Every anomaly the plant saw, counted with its first tick (rig.comm.evidence).
@@ -320,7 +322,12 @@ class PlantLoop:
         assert self.link is not None
         if msg.arbitration_id != self._actuator_rx.frame_id:  # ECU_Status
             outcome = self._on_ecu_status(msg, k)  # a refusal answers tick k's sensor frame
-            self.link.ecu_frame(msg, k, answers=k if outcome is Offer.REFUSED else None)
+            # State init: the ECU had seen no sensor frame yet, so this answered a RIG_Status
+            # of the handshake, which the model does not carry either (it starts at tick 0).
+            # A spare one (the ECU read several handshake frames at once) would otherwise
+            # take tick 0's wire time in lockstep only, never in the offline run.
+            if not self._handshake_answer:
+                self.link.ecu_frame(msg, k, answers=k if outcome is Offer.REFUSED else None)
             return outcome
         self._wire_offered = True
         if self.link.deliver(k, lambda late: self._receive(late, k), msg):
@@ -371,6 +378,7 @@ class PlantLoop:
         status, values = self._ecu_status.decode(msg.data)
         if status is not E2EStatus.OK:
             self.evidence.add(f"e2e:{self.names.ecu_status}:{status.name}", k)
+        self._handshake_answer = status.accepted and int(values[self._ecu_state]) == self._ecu_init
         if status.accepted and int(values[self._ecu_state]) == self._ecu_refused:
             if self._refusals_expected:  # the ECU refused an extra frame the plant injected
                 self._refusals_expected -= 1
