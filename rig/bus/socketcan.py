@@ -86,6 +86,8 @@ class KernelBus(SocketcanBus):
     ``_recv_internal`` is python-can 4.6.1's, reading the socket through a ``_StampTap``.
     ``dropped``: the kernel's drop total of this socket (``SO_RXQ_OVFL``)."""
 
+    _busy_s = 0.0  # s to spin before a blocking receive (busy_poll_us), 0: none
+
     def __init__(self, *args: Any, busy_poll_us: float = 0.0, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._busy_s = max(0.0, float(busy_poll_us)) * 1e-6

@@ -10,6 +10,9 @@ after ``timeout_ticks`` without a fresh one), runs the actuator model, integrate
 Every counter of the plant's health is updated here, nowhere else. The offline ``hil`` run
 wires an in-process ``ecu.core.EcuCore`` to the same loop, so a lockstep run over any bus
 reproduces it bit for bit. A timed wire (``rig.run.timed_link``) says when frames arrive.
+
+Long module: ``PlantLoop`` is the tick and every health counter, kept in one place as said
+above; split, the parts would hand all of its state around.
 """
 
 from __future__ import annotations
@@ -187,7 +190,7 @@ class PlantLoop:
         self._ecu_state = n.ecu_state
         self._ecu_refused = choice(self._ecu_status.message, n.ecu_state, "failsafe_e2e")
         self._ecu_init = choice(self._ecu_status.message, n.ecu_state, "init")
-        self._handshake_answer = False  # the last ECU_Status was in state init (see below)
+        self._handshake_answer = False  # the last ECU_Status was in state init
         self.status_every = max(1, round(codec.cycle_time_s(n.rig_status) / self.dt))
         self.health = HealthCounters()
         #: Every anomaly the plant saw, counted with its first tick (rig.comm.evidence).
@@ -322,10 +325,8 @@ class PlantLoop:
         assert self.link is not None
         if msg.arbitration_id != self._actuator_rx.frame_id:  # ECU_Status
             outcome = self._on_ecu_status(msg, k)  # a refusal answers tick k's sensor frame
-            # State init: the ECU had seen no sensor frame yet, so this answered a RIG_Status
-            # of the handshake, which the model does not carry either (it starts at tick 0).
-            # A spare one (the ECU read several handshake frames at once) would otherwise
-            # take tick 0's wire time in lockstep only, never in the offline run.
+            # state init: a spare answer to the handshake, which the model does not carry
+            # either (docs/bus.md, limits); lockstep only, never the offline run
             if not self._handshake_answer:
                 self.link.ecu_frame(msg, k, answers=k if outcome is Offer.REFUSED else None)
             return outcome
