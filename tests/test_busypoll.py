@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import functools
 import select
+import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -58,15 +60,44 @@ def test_split_spins_at_most_the_timeout_and_never_for_a_non_blocking_read() -> 
 
 def test_spin_stops_at_the_first_ready_and_gives_up_after_its_time() -> None:
     answers = iter([[], [], [(3, 1)]])
-    calls: list[int] = []
+    calls: list[str] = []
 
-    def ready() -> object:
-        calls.append(1)
+    def ready() -> list[tuple[int, int]]:
+        calls.append("look")
         return next(answers)
 
-    assert busypoll.spin(ready, 60.0) is True
-    assert len(calls) == 3
-    assert busypoll.spin(lambda: False, 1e-4) is False
+    assert busypoll.spin(ready, 60.0, lambda: calls.append("yield")) == [(3, 1)]
+    assert calls == ["look", "yield", "look", "yield", "look"]  # no yield after the hit
+    assert busypoll.spin(lambda: False, 1e-4) is None
+
+
+def test_a_busy_polling_server_looks_without_waiting_then_waits(tmp_path: Path) -> None:
+    """``rig bus --busy-poll-us``: before the loop blocks it looks at its sockets with a zero
+    timeout for a while; then it blocks as before. Frames still go round (tests/test_rigbus.py
+    runs the fan-out test on such a server too)."""
+    srv = BusServer(tmp_path / "b.sock", verbose=False, busy_poll_us=2000)
+    srv.start()
+    timeouts: list[float | None] = []
+    blocked = threading.Event()
+    real = srv._sel.select
+
+    def select(timeout: float | None = None) -> list[Any]:
+        timeouts.append(timeout)
+        if timeout != 0:
+            blocked.set()
+        return real(timeout)
+
+    srv._sel.select = select  # type: ignore[method-assign]
+    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread.start()
+    try:
+        assert blocked.wait(30)
+    finally:
+        srv.stop()
+        thread.join(10)
+    first_wait = next(i for i, t in enumerate(timeouts) if t != 0)
+    assert first_wait > 1  # it looked more than once before it blocked
+    assert set(timeouts[:first_wait]) == {0}
 
 
 def test_a_busy_polling_rigbus_spins_then_blocks_for_the_rest_of_the_timeout(

@@ -194,8 +194,9 @@ def test_a_launch_pins_its_processes_as_planned_and_says_so_in_the_summary(
     )
     assert run.summary["run"]["scheduling"]["cpus"] == want
     assert seen == {"plant": {want["plant"]}, "ecu": {want["ecu"]}}
-    # the lockstep plant alone on its CPU spins for its answers, and says so (rig.bus.busypoll)
+    # the lockstep plant alone on its CPU spins for its answers, and the server this launch
+    # started for the next frame; the plant says so (rig.bus.busypoll)
     spin = BUSY_POLL_US if mode == "lockstep" else 0
-    assert run.summary["run"]["scheduling"]["busy_poll_us"] == spin
+    assert run.summary["run"]["scheduling"]["busy_poll_us"] == {"plant": spin, "bus": spin}
     said = (run.folder / "plant.log").read_text()
     assert (f"busy poll {spin} µs" in said) is (spin > 0)

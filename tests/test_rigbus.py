@@ -135,6 +135,8 @@ def _payloads(prefix: int, n: int) -> list[dict[str, Any]]:
     return [_std(prefix + (i % 16), struct.pack(">H", i)) for i in range(n)]
 
 
+@pytest.mark.parametrize("server", [{}, {"busy_poll_us": 500}], indirect=True,
+                         ids=["blocking", "busy-polling"])  # fmt: skip
 def test_three_processes_order_fanout_own_messages_and_timestamps(server: BusServer) -> None:
     path = str(server.path)
     a_sends, b_sends = _payloads(0x100, 300), _payloads(0x200, 300)

@@ -3,26 +3,37 @@
 What Linux's ``SO_BUSY_POLL`` (``net.core.busy_read``) does for a network socket, for a bus
 reader that has a CPU to itself and waits for an answer due within tens of µs: a blocked reader
 is woken by the scheduler (an interrupt to its CPU, a context switch), a spinning one sees the
-frame at once. Only worth it, and only harmless, on a CPU nothing else needs: ``rig launch``
-asks for it for the lockstep plant alone on its CPU (``rig.run.sched.busy_poll_us``). Measured
-in docs/machine.md, "Timing".
+frame at once, and its sender saves the wake-up's cost (an interprocessor interrupt, a VM exit
+here). Only worth it, and only harmless, where it takes no CPU that others need: ``rig launch``
+asks for it in lockstep when the plant has a CPU to itself (``rig.run.sched.busy_poll_us``),
+for the plant and for the bus server it starts, which yields to the ECU beside it. Measured in
+docs/machine.md, "Timing".
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
-def spin(ready: Callable[[], object], seconds: float) -> bool:
-    """Call ``ready()`` until it returns something true (True) or ``seconds`` have passed
-    (False; then block as usual for the rest of the timeout)."""
+def spin(
+    ready: Callable[[], T], seconds: float, between: Callable[[], object] | None = None
+) -> T | None:
+    """Call ``ready()`` until it returns something true (returned) or ``seconds`` have passed
+    (None; then block as usual for the rest of the timeout). ``between`` runs after each
+    empty check: the bus server yields its CPU there (``os.sched_yield``) to the ECU it
+    shares it with, so it spins only while nothing else on that CPU wants to run."""
     perf = time.perf_counter
     end = perf() + seconds
-    while not ready():
+    while not (got := ready()):
         if perf() >= end:
-            return False
-    return True
+            return None
+        if between is not None:
+            between()
+    return got
 
 
 def split(busy_s: float, timeout: float | None) -> float:

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rig.bus import busypoll
 from rig.bus import protocol as p
 from rig.bus.capture_writer import ClientRow, Recorders
 from rig.bus.pacer import WirePacer, ideal_info
@@ -177,8 +178,12 @@ class BusServer:
         max_clients: int = DEFAULT_MAX_CLIENTS,
         hello_timeout: float = HELLO_TIMEOUT_S,
         pacer: WirePacer | None = None,
+        busy_poll_us: float = 0.0,
     ) -> None:
         self.path = Path(path)
+        #: s to spin on the sockets, yielding the CPU between looks, before the loop blocks
+        #: (rig.bus.busypoll; ``rig bus --busy-poll-us``); 0: block at once
+        self.busy_s = max(0.0, busy_poll_us) * 1e-6
         self.tcp_port = tcp_port
         self.queue_limit = queue_limit
         self.idle_exit = idle_exit
@@ -312,6 +317,7 @@ class BusServer:
         # when something needs them (a pending hello, an accept pause, the pacer, a recording);
         # measured with tools/bench_rigbus.py (server CPU per relayed frame).
         monotonic, select, recorders = time.monotonic, self._sel.select, self.recorders
+        busy_s, yield_cpu = self.busy_s, os.sched_yield
         now = monotonic()
         idle_since: float | None = now
         try:
@@ -325,7 +331,12 @@ class BusServer:
                 if self._timed() or recorders.writers:
                     for due in self._timers(now):
                         timeout = due if timeout is None else min(timeout, due)
-                for key, events in select(timeout):
+                ready = None
+                if busy_s and (spin_s := busypoll.split(busy_s, timeout)):
+                    ready = busypoll.spin(lambda: select(0), spin_s, yield_cpu)
+                    if ready is None and timeout is not None:
+                        timeout = max(0.0, timeout - spin_s)
+                for key, events in ready or select(timeout):
                     data = key.data
                     if type(data) is _Client:
                         if events & selectors.EVENT_WRITE:

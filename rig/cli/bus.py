@@ -13,7 +13,7 @@ from rig.bus import protocol
 from rig.bus.arbitration import DEFAULT_TXQUEUELEN
 from rig.bus.pacer import WirePacer, sharpen_timers
 from rig.bus.server import DEFAULT_MAX_CLIENTS, DEFAULT_QUEUE_LIMIT, BusServer
-from rig.cli._args import check_number
+from rig.cli._args import check_number, int_at_least
 from rig.errors import RigError
 
 
@@ -65,6 +65,12 @@ def add_subparser(subparsers: argparse._SubParsersAction[Any]) -> None:
         help=f"connections at once (default {DEFAULT_MAX_CLIENTS}, fewer under a low ulimit -n)",
     )
     parser.add_argument("--quiet", action="store_true", help="no per-client messages")
+    parser.add_argument(
+        "--busy-poll-us", type=int_at_least(0), default=0, metavar="US",
+        help="before each wait, look at the sockets for up to US µs, yielding the CPU between"
+        " looks (rig launch sets it for a lockstep rig whose plant has a CPU to itself;"
+        " default 0)",
+    )  # fmt: skip
     g = parser.add_argument_group("wire (docs/bus.md, 'The timed wire in real time')")
     g.add_argument("--wire", choices=("timed", "ideal"), default="timed",
                    help="timed: frames take their wire time and arbitrate; ideal: every frame"
@@ -133,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         token=token,
         max_clients=args.max_clients,
         pacer=pacer,
+        busy_poll_us=args.busy_poll_us,
     )
     server.start()
     if pacer is not None:

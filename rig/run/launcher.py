@@ -141,7 +141,9 @@ def launch(
     check_output_dir(folder)
     check_destination(folder, force=opts.force)  # a used --out is refused before anything runs
     cpus = pin_cpus(opts.pin, spread=opts.mode == "lockstep")
-    spec, server = resolve_bus(opts.bus, server_wire_args(spec_doc.wire, opts.mode, db))
+    busy_poll = busy_poll_us(opts.mode, cpus.plant, cpus.peer)
+    spin = ("--busy-poll-us", str(busy_poll)) if busy_poll else ()
+    spec, server = resolve_bus(opts.bus, server_wire_args(spec_doc.wire, opts.mode, db) + spin)
     if server is not None:
         _pin(server.pid, cpus.of("bus"))
     run = stage(folder, force=opts.force)
@@ -171,11 +173,10 @@ def launch(
         "--record", str(run.ecu_record), "--stats", str(run.ecu_report),
         "--rrd-dir", str(run.path), *rerun_args, *opts.extra_ecu_args,
     ]  # fmt: skip
-    busy_poll = busy_poll_us(opts.mode, cpus.plant, cpus.peer)
     plant_cmd = [
         sys.executable, "-m", "rig.cli.main", "plant", *common,
         "--spec", str(run.spec), "--out", str(run.path), *rerun_args,
-        *(["--busy-poll-us", str(busy_poll)] if busy_poll else []),
+        *spin,
     ]  # fmt: skip
     starts = [("ecu", ecu_cmd), ("plant", plant_cmd)]
     if opts.mode == "realtime" and opts.wire.traffic:
@@ -212,7 +213,7 @@ def launch(
             bus, spec_doc.wire, opts.mode, spec, explicit=opts.wire.kind != "auto"
         ),
     )  # fmt: skip
-    seq.sched.busy_poll_us = busy_poll
+    seq.sched.busy_poll_us = {"plant": busy_poll} | ({"bus": busy_poll} if server else {})
     try:
         if opts.capture:
             seq.capture = open_capture(spec, db, run.capture, status=(names.rig_status,

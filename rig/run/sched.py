@@ -18,8 +18,9 @@ from typing import Any
 
 #: SCHED_FIFO priority of the plant and the ECU (1..99; chrt -f 50 as measured).
 DEFAULT_RT_PRIORITY = 50
-#: How long a lockstep plant alone on its CPU spins for the ECU's answer before it blocks (µs):
-#: the answer takes 60-120 µs here; 100-500 µs all gave the same 1.2x (docs/machine.md).
+#: How long a lockstep plant alone on its CPU spins for the ECU's answer before it blocks, and
+#: the bus server it starts for the next frame (µs): the answer takes 60-120 µs here; 100 to
+#: 1000 µs all gave the same gains (docs/machine.md, "Timing").
 BUSY_POLL_US = 200
 
 
@@ -33,17 +34,21 @@ class Scheduling:
     processes: dict[str, str] = field(default_factory=dict)
     #: the CPU each process was pinned to (None: not pinned; rig.run.pinning)
     cpus: dict[str, int | None] = field(default_factory=dict)
-    #: µs the plant spins on the bus for an answer before it blocks (0: it blocks at once)
-    busy_poll_us: int = 0
+    #: µs the plant, and the bus server the launch started, spin on their sockets before they
+    #: block (rig.bus.busypoll); 0: they block at once
+    busy_poll_us: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
 def busy_poll_us(mode: str, plant_cpu: int | None, peer_cpu: int | None) -> int:
-    """The plant's busy polling (``rig.bus.busypoll``): in lockstep, when it has a CPU to
-    itself (the ECU and the server pinned to another), spinning costs nobody anything and
-    saves the wake-up of each answer; anywhere else it would take the CPU they answer on."""
+    """The busy polling of the plant and of the bus server a launch starts
+    (``rig.bus.busypoll``): in lockstep, when the plant has a CPU to itself (the ECU and the
+    server pinned to another), the plant's spinning costs nobody anything, and the server's,
+    which yields between looks, only the time its CPU would idle; both save the wake-ups of
+    the frames between the two CPUs. Anywhere else (real time: everything on one CPU, under
+    SCHED_FIFO where a yield helps no lower priority) it would take the CPU they answer on."""
     alone = plant_cpu is not None and peer_cpu is not None and plant_cpu != peer_cpu
     return BUSY_POLL_US if mode == "lockstep" and alone else 0
 
