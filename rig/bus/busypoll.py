@@ -36,6 +36,22 @@ def spin(
     return got
 
 
+def spin_first(
+    busy_s: float,
+    timeout: float | None,
+    ready: Callable[[], T],
+    between: Callable[[], object] | None = None,
+) -> tuple[T | None, float | None]:
+    """The spinning part of a wait of ``timeout`` s (None: forever) by a reader that spins up
+    to ``busy_s`` s first: what ``ready()`` found (None if nothing), and the timeout left for
+    the blocking wait that follows when nothing was found (0: do not block)."""
+    spin_s = split(busy_s, timeout)
+    if not spin_s:
+        return None, timeout
+    got = spin(ready, spin_s, between)
+    return got, timeout if timeout is None else max(0.0, timeout - spin_s)
+
+
 def split(busy_s: float, timeout: float | None) -> float:
     """The spin part of a wait of ``timeout`` s (None: forever) for a bus that spins up to
     ``busy_s`` s; 0 for a non-blocking read."""

@@ -554,13 +554,10 @@ class RigBus(BusABC):
             inbuf += data
 
     def _wait(self, timeout: float | None, events: int = select.POLLIN) -> bool:
-        if events == select.POLLIN and (spin_s := busypoll.split(self._busy_s, timeout)):
-            if busypoll.spin(self._readable, spin_s):
+        if events == select.POLLIN and self._busy_s:
+            found, timeout = busypoll.spin_first(self._busy_s, timeout, self._readable)
+            if found:
                 return True
-            if timeout is not None:
-                timeout -= spin_s
-                if timeout <= 0:
-                    return False
         ms = -1 if timeout is None else max(0, int(timeout * 1000 + 0.999))
         if events != select.POLLIN:
             poller = select.poll()

@@ -332,10 +332,10 @@ class BusServer:
                     for due in self._timers(now):
                         timeout = due if timeout is None else min(timeout, due)
                 ready = None
-                if busy_s and (spin_s := busypoll.split(busy_s, timeout)):
-                    ready = busypoll.spin(lambda: select(0), spin_s, yield_cpu)
-                    if ready is None and timeout is not None:
-                        timeout = max(0.0, timeout - spin_s)
+                if busy_s:
+                    ready, timeout = busypoll.spin_first(
+                        busy_s, timeout, lambda: select(0), yield_cpu
+                    )
                 for key, events in ready or select(timeout):
                     data = key.data
                     if type(data) is _Client:

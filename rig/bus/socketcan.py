@@ -102,11 +102,9 @@ class KernelBus(SocketcanBus):
         return bool(select.select([self.socket], [], [], 0)[0])
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if spin_s := busypoll.split(self._busy_s, timeout):
-            if busypoll.spin(self._readable, spin_s):
-                timeout = 0
-            elif timeout is not None:
-                timeout = max(0.0, timeout - spin_s)
+        if self._busy_s:
+            found, timeout = busypoll.spin_first(self._busy_s, timeout, self._readable)
+            timeout = 0 if found else timeout
         try:
             ready, _, _ = select.select([self.socket], [], [], timeout)
         except OSError as error:

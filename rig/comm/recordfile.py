@@ -34,9 +34,8 @@ class RecordWriter:
         self.chunk_rows = max(1, chunk_rows)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._schema = pa.schema([(name, pa.float64()) for name in fields])
-        self._file = pa.OSFile(str(self.path), "wb")
         # one write(2) per chunk at flush, not one per column buffer
-        self._sink = pa.BufferedOutputStream(self._file, 1 << 16)
+        self._sink = pa.BufferedOutputStream(pa.OSFile(str(self.path), "wb"), 1 << 16)
         self._writer = pa.ipc.new_stream(self._sink, self._schema)
         self._done = 0  # rows of the caller's list already written
         self.closed = False
