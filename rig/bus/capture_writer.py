@@ -22,6 +22,7 @@ import errno
 import fcntl
 import json
 import logging
+import math
 import os
 import stat
 import time
@@ -239,6 +240,12 @@ class Recorders:
         self._rows = rows
         self._wire = wire
         self.writers: list[CaptureWriter] = []
+        #: time.monotonic() of the earliest flush due (inf: no recording): the server's loop
+        #: compares it once per pass instead of asking every writer
+        self.next_due = math.inf
+
+    def _update_due(self) -> None:
+        self.next_due = min((w.due() for w in self.writers), default=math.inf)
 
     def start(self, owner: int, iface: str, fds: list[int]) -> str | None:
         """Record for client ``owner`` into ``fds`` (capture, stats); why not, or None. The
@@ -261,6 +268,7 @@ class Recorders:
                                self._wire)  # fmt: skip
         writer.flush(self._rows())
         self.writers.append(writer)
+        self._update_due()
         return None
 
     def add(self, packet: bytes) -> None:
@@ -268,12 +276,15 @@ class Recorders:
             writer.add(packet)
 
     def due(self) -> float | None:
-        return min((w.due() for w in self.writers), default=None)
+        return self.next_due if self.writers else None
 
     def tick(self, now: float) -> None:
+        if now < self.next_due:
+            return
         for writer in self.writers:
             if now >= writer.due():
                 writer.flush(self._rows())
+        self._update_due()
 
     def client_left(self, row: ClientRow) -> None:
         """A client disconnected: keep its counters, end the recording it owned."""
@@ -288,6 +299,7 @@ class Recorders:
             if writer.owner == owner:
                 writer.close(self._rows())
                 self.writers.remove(writer)  # after: the files are whole once it is gone
+                self._update_due()
                 return True
         return False
 

@@ -328,9 +328,12 @@ class BusServer:
                     if timeout <= 0:
                         LOG.info("no clients for %.1f s, exiting", self.idle_exit)
                         break
-                if self._timed() or recorders.writers:
+                if self._timed():
                     for due in self._timers(now):
                         timeout = due if timeout is None else min(timeout, due)
+                elif recorders.writers:  # the only deadline then: the capture's next flush
+                    due = max(0.0, recorders.next_due - now)
+                    timeout = due if timeout is None else min(timeout, due)
                 ready = None
                 if busy_s:
                     ready, timeout = busypoll.spin_first(
@@ -356,7 +359,7 @@ class BusServer:
                 now = monotonic()
                 if self._timed():  # asked again: the pass may have started a pause
                     self._expire(now)
-                if recorders.writers:
+                if now >= recorders.next_due:  # inf without a recording
                     recorders.tick(now)
                 if self._all:
                     idle_since = None
