@@ -58,22 +58,29 @@ def lock_memory_if_asked() -> str | None:
     """With ``CANRIG_RT=1``: ``mlockall`` (no page is swapped out under the 1 kHz loop). Returns
     None when not asked, "locked", or why it was refused (the process runs on, and says so once).
 
-    ``MCL_ONFAULT`` locks each new page when it is first touched. Without it, ``MCL_FUTURE``
-    faults in and locks a whole new mapping inside the ``mmap`` call: every 1 MiB arena Python's
-    allocator or pyarrow maps mid-run stalled the loop 1.6–2.8 ms here, and made real time 5
-    times later than with it (docs/machine.md, "Timing"). Kernels before 4.4 refuse the flag
-    (EINVAL): then plain ``MCL_FUTURE``."""
+    What is mapped now is faulted in and locked at once (``MCL_CURRENT``, a call of its own).
+    What is mapped later is locked page by page as it is first touched (``MCL_FUTURE |
+    MCL_ONFAULT``): plain ``MCL_FUTURE`` faults in and locks a whole new mapping inside the
+    ``mmap`` call, and every 1 MiB arena Python's allocator or pyarrow mapped mid-run stalled
+    the loop 1.6-2.8 ms here (docs/machine.md, "Timing"). ``MCL_ONFAULT`` is not asked with
+    ``MCL_CURRENT``, where it would leave today's untouched pages to fault in the loop. Kernels
+    before 4.4 refuse the flag (EINVAL): then plain ``MCL_FUTURE``."""
     if os.environ.get(RT_ENV) != "1":
         return None
     if not sys.platform.startswith("linux"):
         return "mlockall is Linux only"
     libc = ctypes.CDLL(None, use_errno=True)
-    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) == 0:
+    if libc.mlockall(MCL_CURRENT) != 0:
+        return _refused(ctypes.get_errno())
+    if libc.mlockall(MCL_FUTURE | MCL_ONFAULT) == 0:
         return "locked"
     err = ctypes.get_errno()
-    if err == errno.EINVAL and libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+    if err == errno.EINVAL and libc.mlockall(MCL_FUTURE) == 0:
         return "locked"
-    err = ctypes.get_errno() if err == errno.EINVAL else err
+    return _refused(ctypes.get_errno() if err == errno.EINVAL else err)
+
+
+def _refused(err: int) -> str:
     return f"mlockall refused: {os.strerror(err)} (needs CAP_IPC_LOCK or a higher memlock limit)"
 
 

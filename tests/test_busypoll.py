@@ -157,3 +157,24 @@ def test_only_a_lockstep_plant_alone_on_its_cpu_busy_polls(
     mode: str, plant: int | None, peer: int | None, want: int
 ) -> None:
     assert busy_poll_us(mode, plant, peer) == want
+
+
+def test_no_busy_polling_under_sched_fifo_even_in_lockstep() -> None:
+    """``rig launch --mode lockstep --rt``: a FIFO spinner would never block, and the server's
+    yield would help no lower priority on its CPU."""
+    assert busy_poll_us("lockstep", 1, 0, rt_priority=50) == 0
+
+
+def test_the_time_left_after_a_spin_is_measured_not_assumed() -> None:
+    """A spin whose ``between`` holds the CPU away (the server's yield) leaves the blocking
+    wait only what is really left of the timeout."""
+    import time
+
+    def slow_yield() -> None:
+        time.sleep(0.02)
+
+    found, left = busypoll.spin_first(1e-3, 0.05, lambda: False, slow_yield)
+    assert found is None
+    assert left is not None and left <= 0.05 - 0.02
+    assert busypoll.spin_first(1e-3, None, lambda: False) == (None, None)
+    assert busypoll.spin_first(0.0, 0.05, lambda: True) == (None, 0.05)  # no spin at all

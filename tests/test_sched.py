@@ -53,8 +53,9 @@ def test_memory_is_locked_only_when_asked(monkeypatch: pytest.MonkeyPatch) -> No
     assert out.stdout.strip() == "locked" or "mlockall refused" in out.stdout
 
 
-#: A child that locks memory, maps 64 MiB and reports its resident locked memory (kB, the
-#: "Locked" of /proc/self/smaps_rollup) before the map, after it, and after touching 8 MiB of it.
+#: A child that maps 16 MiB it never touches, locks memory, maps 64 MiB and reports its
+#: resident locked memory (kB, the "Locked" of /proc/self/smaps_rollup) before the lock, after
+#: it, after the second map, and after touching 8 MiB of that.
 LOCK_THEN_MAP = """
 import mmap
 from rig.process import lock_memory_if_asked
@@ -62,13 +63,15 @@ def locked_kb():
     for line in open("/proc/self/smaps_rollup"):
         if line.startswith("Locked:"):
             return int(line.split()[1])
+early = mmap.mmap(-1, 16 << 20)
+unlocked = locked_kb()
 print(lock_memory_if_asked())
 before = locked_kb()
 m = mmap.mmap(-1, 64 << 20)
 mapped = locked_kb()
 for i in range(0, 8 << 20, mmap.PAGESIZE):
     m[i] = 1
-print(before, mapped, locked_kb())
+print(unlocked, before, mapped, locked_kb())
 """
 
 
@@ -76,7 +79,8 @@ print(before, mapped, locked_kb())
 def test_locked_memory_is_locked_on_first_touch_not_at_map() -> None:
     """A new mapping must not be faulted in whole inside mmap (MCL_FUTURE alone does that: a
     1.6-2.8 ms stall per arena in the real-time loop, docs/machine.md "Timing"), yet what the
-    process touches is locked."""
+    process touches is locked; and what it had mapped before the lock is locked at once (with
+    MCL_ONFAULT on MCL_CURRENT too, its untouched pages would fault in the loop)."""
     import resource
 
     if os.getuid() != 0 and resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] < 128 << 20:
@@ -87,6 +91,7 @@ def test_locked_memory_is_locked_on_first_touch_not_at_map() -> None:
     )  # fmt: skip
     said, counts = out.stdout.splitlines()
     assert said == "locked"
-    before, mapped, touched = map(int, counts.split())
-    assert mapped - before < 4 << 10  # kB: the 64 MiB map itself made (almost) nothing resident
+    unlocked, before, mapped, touched = map(int, counts.split())
+    assert before - unlocked >= 16 << 10  # kB: what was mapped before the lock is locked whole
+    assert mapped - before < 4 << 10  # the 64 MiB map after it made (almost) nothing resident
     assert touched - mapped >= 8 << 10  # the 8 MiB touched are resident and locked

@@ -227,6 +227,8 @@ def main() -> None:
                       f" / busy-polling ceiling {med / top_spin:.2f}")  # fmt: skip
             for key, what in ((f"{kind} ceiling", "ceiling"),
                               (f"{kind} ceiling spin", "ceiling busy-polling")):  # fmt: skip
+                if key not in CPU:  # no busy polling here (plant and ECU share a CPU)
+                    continue
                 plant, ecu = (statistics.median(c[i] for c in CPU[key]) for i in (0, 1))
                 print(f"  CPU per tick, {what}: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
             for (capture, rerun), what in CPU_LABELS.items():

@@ -48,8 +48,12 @@ def spin_first(
     spin_s = split(busy_s, timeout)
     if not spin_s:
         return None, timeout
+    start = time.perf_counter()
     got = spin(ready, spin_s, between)
-    return got, timeout if timeout is None else max(0.0, timeout - spin_s)
+    if timeout is None:
+        return got, None
+    # what is really left: a yield in ``between`` may have held the CPU away past spin_s
+    return got, max(0.0, timeout - (time.perf_counter() - start))
 
 
 def split(busy_s: float, timeout: float | None) -> float:

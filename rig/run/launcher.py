@@ -141,7 +141,9 @@ def launch(
     check_output_dir(folder)
     check_destination(folder, force=opts.force)  # a used --out is refused before anything runs
     cpus = pin_cpus(opts.pin, spread=opts.mode == "lockstep")
-    busy_poll = busy_poll_us(opts.mode, cpus.plant, cpus.peer)
+    # only the buses that take it (rig.bus.busypoll): elsewhere the summary would claim it
+    busy_poll = busy_poll_us(opts.mode, cpus.plant, cpus.peer, opts.rt_priority)
+    busy_poll = busy_poll if interface in ("rigbus", "socketcan") else 0
     spin = ("--busy-poll-us", str(busy_poll)) if busy_poll else ()
     spec, server = resolve_bus(opts.bus, server_wire_args(spec_doc.wire, opts.mode, db) + spin)
     if server is not None:

@@ -42,15 +42,18 @@ class Scheduling:
         return asdict(self)
 
 
-def busy_poll_us(mode: str, plant_cpu: int | None, peer_cpu: int | None) -> int:
+def busy_poll_us(
+    mode: str, plant_cpu: int | None, peer_cpu: int | None, rt_priority: int | None = None
+) -> int:
     """The busy polling of the plant and of the bus server a launch starts
     (``rig.bus.busypoll``): in lockstep, when the plant has a CPU to itself (the ECU and the
     server pinned to another), the plant's spinning costs nobody anything, and the server's,
     which yields between looks, only the time its CPU would idle; both save the wake-ups of
-    the frames between the two CPUs. Anywhere else (real time: everything on one CPU, under
-    SCHED_FIFO where a yield helps no lower priority) it would take the CPU they answer on."""
+    the frames between the two CPUs. Anywhere else it would take the CPU they answer on:
+    real time keeps everything on one CPU, and under SCHED_FIFO (``--rt``, in either mode) a
+    spinner never blocks and a yield helps no lower priority."""
     alone = plant_cpu is not None and peer_cpu is not None and plant_cpu != peer_cpu
-    return BUSY_POLL_US if mode == "lockstep" and alone else 0
+    return BUSY_POLL_US if mode == "lockstep" and alone and rt_priority is None else 0
 
 
 def set_fifo(sched: Scheduling, name: str, pid: int, priority: int) -> None:
