@@ -350,7 +350,8 @@ def test_fileno_wakes_for_each_frame_after_a_refused_send(tmp_path: Path) -> Non
     waiting for ``recv`` stay where a selector on ``fileno()`` sees them: here b's send is
     refused (its 3 places hold frames behind a's three on a 250 bit/s wire, ~0.2 s each), and
     the selector still wakes for each of a's three at once (python-can's asyncio Notifier
-    calls ``recv(0)`` once per wake-up)."""
+    calls ``recv(0)`` once per wake-up). b's frames carry 8 bytes (~0.5 s each): the refused
+    send must come before b's first is confirmed, which a stalled host once missed at 0.2 s."""
     with (
         _slow(tmp_path, SLOW_BITRATE, txqueuelen=2) as srv,
         can.Bus(interface="rigbus", channel=str(srv.path)) as a,
@@ -361,7 +362,7 @@ def test_fileno_wakes_for_each_frame_after_a_refused_send(tmp_path: Path) -> Non
         for i in range(3):
             a.send(_msg(0x200 + i))  # the first takes the idle wire, the rest win after it
         for i in range(3):
-            b.send(_msg(0x7FF - i))  # behind a's: b's mailbox and queue stay taken
+            b.send(_msg(0x7FF - i, bytes(8)))  # behind a's: b's mailbox and queue stay taken
         watch = select.poll()  # b's socket itself
         watch.register(b._sock, select.POLLIN)  # type: ignore[attr-defined]  # noqa: SLF001
         deadline = time.monotonic() + 20
@@ -370,7 +371,7 @@ def test_fileno_wakes_for_each_frame_after_a_refused_send(tmp_path: Path) -> Non
         with pytest.raises(can.CanOperationError):
             b.send(_msg(0x7F0))  # refused, after reading the three ahead
         got = []
-        while len(got) < 3 and sel.select(0.1):  # b's first confirmation is ~0.2 s away
+        while len(got) < 3 and sel.select(0.1):  # b's first confirmation is ~0.5 s away
             msg = b.recv(0)
             if msg is not None:
                 got.append(msg.arbitration_id)
