@@ -110,9 +110,16 @@ def test_canplayer_replays_a_capture_that_rig_dump_sees(
         dump.wait_ready(sync, timeout=30)  # rig dump has bound its socket
     finally:
         sync.shutdown()
-    # at the capture's own pace: `-t` sends the whole file in one burst, which overflows the
-    # receive buffer of a Python reader on the one-CPU guest (the kernel drops, silently)
-    subprocess.run([need_tool("canplayer"), "-I", str(run.capture)], check=True, timeout=60)
+    # one frame a millisecond: `-t` sends the whole file in one burst, and a lockstep capture's
+    # own stamps are nearly one too (443 frames of a fast run in a few tens of ms once left a
+    # Python reader 49 short on the one-CPU guest: the kernel drops, silently). The frames are
+    # the capture's, only their stamps are respaced; the check below compares without stamps.
+    paced = tmp_path / "paced.log"
+    paced.write_text("".join(
+        f"({i // 1000:010d}.{i % 1000 * 1000:06d}) {line.split(' ', 1)[1]}\n"
+        for i, line in enumerate(log)
+    ))  # fmt: skip
+    subprocess.run([need_tool("canplayer"), "-I", str(paced)], check=True, timeout=60)
     assert dump.wait_for(lambda lines: len(lines) >= len(log), timeout=20), (
         f"rig dump saw {len(dump.lines)} of {len(log)} replayed frames"
     )
