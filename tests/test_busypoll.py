@@ -178,3 +178,31 @@ def test_the_time_left_after_a_spin_is_measured_not_assumed() -> None:
     assert left is not None and left <= 0.05 - 0.02
     assert busypoll.spin_first(1e-3, None, lambda: False) == (None, None)
     assert busypoll.spin_first(0.0, 0.05, lambda: True) == (None, 0.05)  # no spin at all
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["--bus", "virtual:x"], "bus virtual:x does not busy-poll"),
+        (["--fmu", "x.fmu", "--map", "dbc/canrig.toml"], "an FMU plant blocks for its answers"),
+    ],
+    ids=["other-bus", "fmu"],
+)
+def test_busy_polling_where_nothing_would_spin_is_refused_in_one_line(
+    args: list[str], said: str, tmp_path: Path
+) -> None:
+    """``rig plant --busy-poll-us`` on a bus that would ignore it, or for an FMU plant: a
+    one-line error and exit 2 before anything runs, not a log that claims a spin."""
+    import os
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", "plant", *args, "--busy-poll-us", "200",
+         "--duration", "0.1", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, timeout=120,
+        env=dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path)),
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.count("\n") == 1 and said in out.stderr
+    assert not (tmp_path / "run").exists()

@@ -18,6 +18,10 @@ from typing import TypeVar
 
 T = TypeVar("T")
 
+#: The python-can interfaces whose buses take ``busy_poll_us`` (RigBus, KernelBus); others
+#: would ignore it silently.
+INTERFACES = ("rigbus", "socketcan")
+
 
 def spin(
     ready: Callable[[], T], seconds: float, between: Callable[[], object] | None = None

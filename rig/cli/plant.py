@@ -107,6 +107,9 @@ def run_fmu(args: argparse.Namespace) -> NoReturn:
 
     if args.map is None:
         raise RigError("--fmu and --map go together: give the FMU and the rig map binding it")
+    if args.busy_poll_us:
+        raise RigError("--busy-poll-us is for the built-in plant; an FMU plant blocks for its"
+                       " answers: drop the option")  # fmt: skip
     scenario = load_scenario(args)
     try:
         rc = run_fmu_plant(FmuRun(
@@ -133,6 +136,7 @@ def _load(cls: Any, path: Path) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.bus.busypoll import INTERFACES
     from rig.bus.spec import parse_spec
     from rig.comm.dbc import dbc_path
     from rig.comm.rignames import rig_names, run_dbc
@@ -140,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     from rig.run.folder import RunFolder
     from rig.run.plant_process import RerunOptions, run_plant_process
     from rig.run.validate import check_output_dir, check_run
+    from rig.run.wire_report import bus_interface
 
     if args.fmu is not None:
         return run_fmu(args)
@@ -147,6 +152,9 @@ def run(args: argparse.Namespace) -> int:
     # the built-in plant's frames are named by --map (default dbc/canrig.toml)
     check_number(args.wait_ecu, "--wait-ecu")
     parse_spec(args.bus)
+    if args.busy_poll_us and bus_interface(args.bus) not in INTERFACES:
+        raise RigError(f"--busy-poll-us: bus {args.bus} does not busy-poll (only"
+                       f" {' and '.join(INTERFACES)} buses do); drop the option")  # fmt: skip
     names = rig_names(args.map)
     dbc = run_dbc(args.map, args.dbc)
     spec = plant_spec(args)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rig.bus import busypoll
 from rig.bus.spec import (
     IDEAL_SERVER,
     BusSpec,
@@ -143,7 +144,7 @@ def launch(
     cpus = pin_cpus(opts.pin, spread=opts.mode == "lockstep")
     # only the buses that take it (rig.bus.busypoll): elsewhere the summary would claim it
     busy_poll = busy_poll_us(opts.mode, cpus.plant, cpus.peer, opts.rt_priority)
-    busy_poll = busy_poll if interface in ("rigbus", "socketcan") else 0
+    busy_poll = busy_poll if interface in busypoll.INTERFACES else 0
     spin = ("--busy-poll-us", str(busy_poll)) if busy_poll else ()
     spec, server = resolve_bus(opts.bus, server_wire_args(spec_doc.wire, opts.mode, db) + spin)
     if server is not None:
