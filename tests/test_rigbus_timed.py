@@ -350,8 +350,10 @@ def test_fileno_wakes_for_each_frame_after_a_refused_send(tmp_path: Path) -> Non
     waiting for ``recv`` stay where a selector on ``fileno()`` sees them: here b's send is
     refused (its 3 places hold frames behind a's three on a 250 bit/s wire, ~0.2 s each), and
     the selector still wakes for each of a's three at once (python-can's asyncio Notifier
-    calls ``recv(0)`` once per wake-up). b's frames carry 8 bytes (~0.5 s each): the refused
-    send must come before b's first is confirmed, which a stalled host once missed at 0.2 s."""
+    calls ``recv(0)`` once per wake-up). b sends only once a's first frame has reached it, so
+    the server cannot take b's first onto the idle wire ahead of a's (it read the sockets in
+    either order, and CI under load once put b first); and b's carry 8 bytes (~0.5 s each),
+    so the refused send comes well before b's first is confirmed."""
     with (
         _slow(tmp_path, SLOW_BITRATE, txqueuelen=2) as srv,
         can.Bus(interface="rigbus", channel=str(srv.path)) as a,
@@ -359,12 +361,13 @@ def test_fileno_wakes_for_each_frame_after_a_refused_send(tmp_path: Path) -> Non
     ):
         sel = selectors.DefaultSelector()
         sel.register(b.fileno(), selectors.EVENT_READ)
-        for i in range(3):
-            a.send(_msg(0x200 + i))  # the first takes the idle wire, the rest win after it
-        for i in range(3):
-            b.send(_msg(0x7FF - i, bytes(8)))  # behind a's: b's mailbox and queue stay taken
         watch = select.poll()  # b's socket itself
         watch.register(b._sock, select.POLLIN)  # type: ignore[attr-defined]  # noqa: SLF001
+        for i in range(3):
+            a.send(_msg(0x200 + i))  # the first takes the idle wire, the rest win after it
+        assert watch.poll(20_000)  # a's first reached b: a's others are queued at the server
+        for i in range(3):
+            b.send(_msg(0x7FF - i, bytes(8)))  # behind a's: b's mailbox and queue stay taken
         deadline = time.monotonic() + 20
         while srv.stats.frames_out < 3 and time.monotonic() < deadline:
             watch.poll(20)  # a's three delivered to b (the only reader)
