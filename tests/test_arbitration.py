@@ -216,6 +216,55 @@ def test_time_only_goes_forward_and_nodes_are_unique() -> None:
     bus.advance(5)
     with pytest.raises(ValueError):
         bus.advance(4)
+    with pytest.raises(ValueError):
+        bus.step(4)
+
+
+def _stepped(bus: Bus, releases: list[Release], until: int) -> list[Transmission]:
+    """``simulate`` with ``Bus.step`` in place of ``advance``: one call per completion."""
+    out: list[Transmission] = []
+    for r in [*releases, Release(until, "", Frame(0))]:
+        while (tx := bus.step(r.at_ns)) is not None:
+            assert bus.now_ns == tx.eof_ns <= r.at_ns
+            out.append(tx)
+        assert bus.now_ns == r.at_ns
+        if r.node:
+            try:
+                bus.send(r.node, r.frame)
+            except TxQueueFull:
+                pass
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_step_completes_what_advance_does_at_the_same_instants(seed: int) -> None:
+    # Contention (sends at equal instants and at the end of an intermission), queues that fill,
+    # and an error hook that destroys some attempts: frame for frame the same transmissions.
+    rng = random.Random(seed)
+    nodes = ["a", "b", "c"]
+    releases = sorted(
+        (
+            Release(rng.choice([0, 53_000, 106_000]) + rng.randrange(0, 40) * 26_500,
+                    rng.choice(nodes), Frame(rng.randrange(0x800), bytes(rng.randrange(9))))
+            for _ in range(200)
+        ),
+        key=lambda r: r.at_ns,
+    )  # fmt: skip
+
+    def make() -> Bus:
+        attempts = iter(range(10**6))
+
+        def corrupt(node: str, frame: Frame, start_ns: int) -> int | None:
+            return 20_000 if next(attempts) % 5 == 4 else None  # every fifth attempt
+
+        bus = Bus(FD_RATES, corrupt=corrupt)
+        for n in nodes:
+            bus.add_node(n, txqueuelen=3)
+        return bus
+
+    expected = simulate(make(), releases, 2_000 * MS).transmissions
+    assert any(tx.error for tx in expected) and any(tx.arbitration_losses for tx in expected)
+    assert _stepped(make(), releases, 2_000 * MS) == expected
 
 
 # --- the oracle: revised CAN schedulability analysis ------------------------------------------

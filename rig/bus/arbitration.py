@@ -44,6 +44,7 @@ import errno
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from rig.bus import wire
 from rig.bus.wire import Bitrates, Frame, FrameTiming
@@ -62,9 +63,9 @@ class TxQueueFull(OSError):
         self.node = node
 
 
-@dataclass(frozen=True, slots=True)
-class Transmission:
-    """One frame that went over the bus, with its times in ns.
+class Transmission(NamedTuple):
+    """One frame that went over the bus, with its times in ns (a named tuple: the timed link
+    makes one per frame, and a tuple is made in a third of a frozen dataclass's time).
 
     ``latency_ns`` (queued to end of EOF) is what a receiver sees; ``response_ns`` (queued to the
     end of the intermission) is the response time of Davis et al. 2007, whose frame time includes
@@ -242,39 +243,63 @@ class Bus:
             start = first if first > self._free_ns else self._free_ns
             if start >= to_ns:
                 break
-            contenders = [
-                n for n in self._nodes.values() if n.queue and n.queue[0].queued_ns <= start
-            ]
-            if len(contenders) == 1:
-                winner = contenders[0]
-            else:
-                won = arbitrate([n.queue[0].key for n in contenders])
-                for k, n in enumerate(contenders):
-                    if k != won:
-                        n.queue[0].losses += 1
-                winner = contenders[won]
-            head = winner.queue[0]
-            aborted = self._corrupt(winner.name, head.frame, start) if self._corrupt else None
-            if aborted is None:
-                t = self._timing(head.frame)
-                eof, free = start + t.eof_ns, start + t.total_ns
-            else:
-                eof = free = start + aborted
-            tx = Transmission(
-                node=winner.name,
-                frame=head.frame,
-                seq=head.seq,
-                queued_ns=head.queued_ns,
-                start_ns=start,
-                eof_ns=eof,
-                free_ns=free,
-                arbitration_losses=head.losses,
-                error=aborted is not None,
-            )
-            self._current = (winner, tx)
-            self._free_ns = tx.free_ns
+            self._start(start)
         self.now_ns = to_ns
         return done
+
+    def step(self, to_ns: int) -> Transmission | None:
+        """``advance`` to the bus's next completion or to ``to_ns``, whichever is first: the
+        frame on the wire, or the one whose arbitration is due before ``to_ns``, completes if
+        its end of EOF is at or before ``to_ns`` and is returned (``now_ns`` is then its end of
+        EOF); else None and ``now_ns`` is ``to_ns``. The same instants and the same result as
+        ``advance`` to each of them, in one call per frame: the timed link's event loop
+        (rig.run.timed_link) takes frames one at a time, as each may queue others."""
+        if to_ns < self.now_ns:
+            raise ValueError(f"time goes forward: {to_ns} < {self.now_ns}")
+        current = self._current
+        if current is None:
+            first = self._first_queued()
+            if first is None:
+                self.now_ns = to_ns
+                return None
+            start = first if first > self._free_ns else self._free_ns
+            if start >= to_ns:
+                self.now_ns = to_ns
+                return None
+            current = self._start(start)
+        node, tx = current
+        if tx.eof_ns > to_ns:
+            self.now_ns = to_ns
+            return None
+        if not tx.error:
+            node.queue.popleft()
+        self._current = None
+        self.now_ns = tx.eof_ns
+        return tx
+
+    def _start(self, start: int) -> tuple[_Node, Transmission]:
+        """Arbitrate among the heads pending at ``start`` and put the winner on the wire."""
+        contenders = [n for n in self._nodes.values() if n.queue and n.queue[0].queued_ns <= start]
+        if len(contenders) == 1:
+            winner = contenders[0]
+        else:
+            won = arbitrate([n.queue[0].key for n in contenders])
+            for k, n in enumerate(contenders):
+                if k != won:
+                    n.queue[0].losses += 1
+            winner = contenders[won]
+        head = winner.queue[0]
+        aborted = self._corrupt(winner.name, head.frame, start) if self._corrupt else None
+        if aborted is None:
+            t = self._timing(head.frame)
+            eof, free = start + t.eof_ns, start + t.total_ns
+        else:
+            eof = free = start + aborted
+        tx = Transmission(winner.name, head.frame, head.seq, head.queued_ns, start, eof, free,
+                          head.losses, aborted is not None)  # fmt: skip
+        self._current = current = (winner, tx)
+        self._free_ns = free
+        return current
 
 
 @dataclass(frozen=True)

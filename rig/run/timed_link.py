@@ -244,28 +244,40 @@ class TimedLink:
     def _run_to(self, until: int, stop: Sent | None) -> None:
         bus, fut = self.bus, self._future
         while True:
-            while fut and fut[0][0] <= bus.now_ns:
+            now = bus.now_ns
+            while fut and fut[0][0] <= now:
                 _, _, node, frame, tag = heapq.heappop(fut)
                 self._inject(node, frame, tag)
-            if bus.now_ns >= until or (stop is not None and (stop.done_ns >= 0 or stop.lost)):
+            if now >= until or (stop is not None and (stop.done_ns >= 0 or stop.lost)):
                 return
             t = until
             if fut and fut[0][0] < t:
                 t = fut[0][0]
-            nxt = bus.next_step_ns()
-            if nxt is not None and nxt < t:
-                t = nxt
-            idle = bool(self._recovery) and not bus.busy
-            if idle:
-                t = min(t, bus.now_ns + self._recovery_left())
-            before = bus.now_ns
-            done = bus.advance(t)
-            if idle:
-                # a frame that started in this step started at t - 1 (the +1 ns above)
-                end = t - 1 if bus.busy else t
-                self._credit(end - before, end)
-            for tx in done:
+            if self._recovery:
+                self._recovering_step(t)
+                continue
+            tx = bus.step(t)  # a frame at a time: completing one may queue others
+            if tx is not None:
                 self._complete(tx)
+
+    def _recovering_step(self, t: int) -> None:
+        """One step while a node is bus-off: an idle stretch credits its recovery, so the step
+        also ends where the recovery would be complete and where a frame starts."""
+        bus = self.bus
+        nxt = bus.next_step_ns()
+        if nxt is not None and nxt < t:
+            t = nxt
+        idle = not bus.busy
+        if idle:
+            t = min(t, bus.now_ns + self._recovery_left())
+        before = bus.now_ns
+        done = bus.advance(t)
+        if idle:
+            # a frame that started in this step started at t - 1 (the +1 ns above)
+            end = t - 1 if bus.busy else t
+            self._credit(end - before, end)
+        for tx in done:
+            self._complete(tx)
 
     def _inject(self, node: str, frame: Frame, tag: Sent) -> None:
         if tag.kind == "traffic":
