@@ -27,7 +27,7 @@ from rig.bus import protocol as p
 from rig.bus.capture_writer import format_line, timeval
 from rig.bus.interface import RigBus
 from rig.bus.server import BusServer, serving
-from rig.bus.spec import RECEIVE_NOTHING, ensure_server
+from rig.bus.spec import RECEIVE_NOTHING, ensure_server, parse_spec
 from rig.model.scenario import Scenario
 from rig.monitor.candump import format_log
 from rig.run.capture import read_capture
@@ -389,3 +389,49 @@ def test_a_flood_during_a_run_reports_drops_per_client_and_the_capture_is_comple
         for b in slow:
             b.shutdown()
         handle.stop()
+
+
+def test_the_progress_time_comes_from_the_capture_file_not_off_the_bus(
+    server: BusServer, tmp_path: Path
+) -> None:
+    # The launcher's capture client asks the server to record and receives nothing; the
+    # progress bar's simulated time is the newest RIG_Status in the file the server writes.
+    from rig.comm.codec import Codec
+    from rig.comm.dbc import DEFAULT_DBC
+    from rig.run.capture import ServerCapture
+
+    codec = Codec()
+    status = codec["RIG_Status"]
+    values = {s: 0 for s in status.signal_names if s not in ("E2E_Counter", "E2E_CRC")}
+    out = tmp_path / "capture.log"
+    capture = ServerCapture(parse_spec(f"rigbus:{server.path}"), DEFAULT_DBC, out)
+    capture.start()
+    tx = _bus(server, fd=True)
+    try:
+        for t in (0.5, 1.25, 2.75):
+            tx.send(status.message_for({**values, "SimTime": t}))
+            deadline = time.monotonic() + 20
+            while capture.sim_time != t:  # the server's flush timer puts the line on disk
+                assert time.monotonic() < deadline, f"SimTime {t} never read from {out}"
+                time.sleep(0.02)
+        assert server.stats.frames_out == 0  # none of the frames went to the launcher
+        assert sum(1 for _ in read_capture(out)) == 3
+    finally:
+        tx.shutdown()
+        capture.stop()
+
+
+def test_the_progress_time_skips_an_unfinished_last_line() -> None:
+    from rig.comm.codec import Codec
+    from rig.comm.dbc import DEFAULT_DBC
+    from rig.run.capture import _SimTime
+
+    status = Codec()["RIG_Status"]
+    values = {s: 0 for s in status.signal_names if s not in ("E2E_Counter", "E2E_CRC")}
+    lines = [format_log(status.message_for({**values, "SimTime": t}), "rigbus0") for t in (1, 2)]
+    sim = _SimTime(DEFAULT_DBC, ("RIG_Status", "SimTime"))
+    sim.see_log_tail(("\n".join(lines) + "\n").encode())
+    assert sim.sim_time == 2.0
+    cut = lines[0] + "\n" + lines[1][:-4]  # the server was writing the second line
+    sim.see_log_tail(cut.encode())
+    assert sim.sim_time == 1.0

@@ -108,15 +108,37 @@ class _SimTime:
     def see(self, msg: can.Message) -> None:
         status = self._rig_status
         if status is not None and msg.arbitration_id == self.status_id:
-            if len(msg.data) == status.length:
-                # the simulated time for the progress bar (100 Hz: cantools is cheap enough)
-                values = status.decode(bytes(msg.data), decode_choices=False)
-                self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
+            self._take(bytes(msg.data))
+
+    def _take(self, data: bytes) -> None:
+        status = self._rig_status
+        if status is not None and len(data) == status.length:
+            values = status.decode(data, decode_choices=False)
+            self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
+
+    def see_log_tail(self, text: bytes) -> None:
+        """The newest status frame among candump ``-L`` lines (``ID#DATA``, ``ID##FDATA``);
+        an unfinished last line is skipped."""
+        if self._rig_status is None:
+            return
+        ext = bool(self._rig_status.is_extended_frame)
+        key = (f" {self.status_id:08X}#" if ext else f" {self.status_id:03X}#").encode()
+        lines = text.split(b"\n")[:-1]  # the part after the last newline may be cut short
+        for line in reversed(lines):
+            at = line.find(key)
+            if at < 0:
+                continue
+            data = line[at + len(key) :]
+            if data.startswith(b"#"):
+                data = data[2:]  # CAN FD: "##" and the flags nibble
+            with contextlib.suppress(ValueError):
+                self._take(bytes.fromhex(data.decode("ascii")))
+            return
 
 
 class _Capture:
-    """What both captures share: the bus they listen on, the plant's simulated time off its
-    status frame (for the progress bar), and the thread that reads the bus (``_run``)."""
+    """What both captures share: the bus they listen on and the plant's simulated time off
+    its status frame (for the progress bar)."""
 
     def __init__(
         self,
@@ -132,22 +154,24 @@ class _Capture:
         self.path = path
         self.bus = open_bus(str(spec), fd=True)
         self._time = _SimTime(db_path, status)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
 
     @property
     def sim_time(self) -> float:
         return self._time.sim_time
 
-    def _run(self) -> None:
-        raise NotImplementedError
-
 
 class ServerCapture(_Capture):
     """rigbus: the server writes every frame it fans out to ``path`` (and the clients' drops
-    beside it); this bus only asks for it and follows the status frame for the progress bar.
+    beside it); this bus only asks for it and receives nothing. The progress bar's simulated
+    time comes from the newest status frame in the capture file's tail, read when asked (ten
+    times a second): taking every status frame off the bus woke the launcher on a rig CPU 700
+    times a second in lockstep and cost the run 8 % of its ticks (docs/machine.md, "Timing").
     The server ends the recording when this bus disconnects, so a killed launcher leaves a
     closed capture behind."""
+
+    #: Bytes of the capture's end read for the progress bar: tens of lines, the status frame
+    #: among them (the server writes whole lines, every ``capture_writer.FLUSH_S``).
+    TAIL_BYTES = 8192
 
     def __init__(
         self,
@@ -170,23 +194,20 @@ class ServerCapture(_Capture):
             for fd in fds:
                 os.close(fd)  # the server holds its own copies
         self._recording = True
-        self.bus.set_filters([self._time.filter()])
-        self._thread.start()
+        self.bus.set_filters(RECEIVE_NOTHING)
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                msg = self.bus.recv(timeout=0.1)
-            except can.CanError:
-                return
-            if msg is not None:
-                self._time.see(msg)
+    @property
+    def sim_time(self) -> float:
+        """The newest status frame's simulated time the server has written to the capture."""
+        with contextlib.suppress(OSError):
+            with open(self.path, "rb") as f:
+                end = f.seek(0, os.SEEK_END)
+                f.seek(max(0, end - self.TAIL_BYTES))
+                self._time.see_log_tail(f.read())
+        return self._time.sim_time
 
     def stop(self) -> None:
         """End the recording: returns once the server wrote and closed the files."""
-        self._stop.set()
-        if self._thread.ident is not None:
-            self._thread.join(2.0)
         if self._recording:
             with contextlib.suppress(can.CanError):  # a killed server: what it flushed stays
                 self.bus.stop_recording()  # type: ignore[attr-defined]
@@ -210,7 +231,8 @@ def open_capture(
 class BusCapture(_Capture):
     """Every frame on the bus, written candump ``-L`` to ``path`` as it arrives (in batches of
     at most ``CAPTURE_FLUSH_S``), so the capture survives a launcher that dies. Its socket's
-    drops (``SO_RXQ_OVFL`` on vcan: ``KernelBus.dropped``) go to ``capture.clients.json``."""
+    drops (``SO_RXQ_OVFL`` on vcan: ``KernelBus.dropped``) go to ``capture.clients.json``. A
+    thread of the launcher reads the bus (``_run``)."""
 
     def __init__(
         self,
@@ -231,6 +253,8 @@ class BusCapture(_Capture):
         self._out = open(path, "w", encoding="ascii")
         self._pending: list[str] = []
         self._flushed = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
 
     def start(self) -> None:
         self._write_clients()
