@@ -18,6 +18,7 @@ from ecu.calibration import ControllerParams
 from ecu.controllers import make_controller
 from ecu.core import EcuCore
 from ecu.runtime import DEFAULT_IDLE_EXIT_S, DEFAULT_STALE_S, run_ecu
+from rig.bus.interface import RigBus
 from rig.bus.spec import open_bus
 from rig.choices import CASES, CONTROLLERS, SPLITS
 from rig.comm.dbc import dbc_path
@@ -159,6 +160,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         end = run_ecu(
             core, bus, stale_s=args.stale_ms / 1e3, idle_exit_s=args.idle_exit,
             should_stop=stop, after_answer=after_answer, wall_time=wall,
+            yield_after_answer=isinstance(bus, RigBus),
         )  # fmt: skip
     finally:
         cpu_s = time.process_time() - cpu0  # the serving loop's CPU (every thread), s

@@ -8,6 +8,7 @@ wall clock to notice a silent plant: in real-time mode, after ``stale_s`` it com
 from __future__ import annotations
 
 import errno
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,11 +43,16 @@ def run_ecu(
     should_stop: Callable[[], bool] = lambda: False,
     after_answer: Callable[[], None] | None = None,
     wall_time: list[float] | None = None,
+    yield_after_answer: bool = False,
 ) -> EcuExit:
     """Serve until the plant says done, goes silent, the bus fails, or ``should_stop()``.
-    ``wall_time`` collects the epoch time of every answered sensor frame (one per record row)."""
+    ``wall_time`` collects the epoch time of every answered sensor frame (one per record row).
+    ``yield_after_answer``: in lockstep, give up the CPU once the answer is sent, so that a bus
+    server beside the ECU relays it before the ECU's bookkeeping (rigbus: ``rig launch`` pins
+    the two to one CPU; the relay came 3 µs sooner, docs/machine.md "Timing")."""
     sensor_id = core.sensor_id
     recv, on_message = bus.recv, core.on_message
+    yield_cpu = os.sched_yield if yield_after_answer else lambda: None
     refused = [0]
 
     def send(msg: can.Message) -> None:
@@ -84,6 +90,7 @@ def run_ecu(
                 for out in on_message(msg):
                     send(out)
                 if msg.arbitration_id == sensor_id:
+                    yield_cpu()
                     if wall_time is not None and len(core.rows) > rows:
                         wall_time.append(msg.timestamp)
                     last_sensor = msg.timestamp
