@@ -23,6 +23,7 @@ from rig.typechecking import FloatArray, StringPathLike
 #: the plant's and the ECU's fell in the same tick of a real-time run on one CPU and made it
 #: late; 0.05 s chunks take 0.1-0.3 ms and made none (docs/machine.md, "Timing").
 CHUNK_S = 0.05
+_F64 = pa.float64()
 
 
 class RecordWriter:
@@ -46,9 +47,12 @@ class RecordWriter:
             return
         while len(rows) - self._done >= self.chunk_rows or (final and len(rows) > self._done):
             stop = min(len(rows), self._done + self.chunk_rows)
+            n = stop - self._done
             table = np.asarray(rows[self._done : stop], dtype=np.float64)
-            table = table.reshape(stop - self._done, len(self.fields))
-            arrays = [pa.array(table[:, i]) for i in range(len(self.fields))]
+            # one contiguous column each, wrapped without a copy: pa.array of a strided column
+            # took 4.5 µs a column, the whole batch 150 µs in the tick that wrote it (now 70)
+            columns = np.ascontiguousarray(table.reshape(n, len(self.fields)).T)
+            arrays = [pa.Array.from_buffers(_F64, n, [None, pa.py_buffer(c)]) for c in columns]
             self._writer.write_batch(pa.record_batch(arrays, schema=self._schema))
             self._sink.flush()
             self._done = stop
