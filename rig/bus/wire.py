@@ -61,6 +61,7 @@ RECESSIVE = 1
 
 #: Payload sizes a CAN FD DLC can express, indexed by the DLC (ISO 11898-1:2015 Table 5).
 FD_SIZES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+_FD_DLC = {n: dlc for dlc, n in enumerate(FD_SIZES)}
 MAX_STANDARD_ID = 0x7FF
 MAX_EXTENDED_ID = 0x1FFFFFFF
 
@@ -378,6 +379,11 @@ def encode(frame: Frame) -> WireFrame:
 
 @lru_cache(maxsize=4096)  # frames of a bus take a few lengths, and the timed wire asks often
 def _timing(nominal_bits: int, data_bits: int, rates: Bitrates) -> FrameTiming:
+    return bits_timing(nominal_bits, data_bits, rates)
+
+
+def bits_timing(nominal_bits: int, data_bits: int, rates: Bitrates) -> FrameTiming:
+    """The timing of a frame of ``nominal_bits`` + ``data_bits`` (intermission included)."""
     nominal_ns = nominal_bits * rates.nominal_bit_ns
     data_ns = data_bits * rates.data_bit_ns
     total = nominal_ns + data_ns
@@ -471,8 +477,10 @@ def exact_bits(frame: Frame) -> tuple[int, int]:
     the sequence (the timed bus asks this of every frame; tests/test_wire.py checks it equals
     ``encode``'s lengths): the part before the data once per ID (``_head``), the data a byte
     per step. A CAN FD frame's length needs no CRC: the CRC field is fixed."""
-    head = _head(frame.can_id, frame.extended, frame.remote, frame.fd, frame.brs, frame.esi,
-                 frame.dlc_code)  # fmt: skip
+    dlc = frame.dlc
+    if dlc is None:  # ``dlc_code``, inlined: this runs for every frame of a timed run
+        dlc = _FD_DLC[len(frame.data)] if frame.fd else len(frame.data)
+    head = _head(frame.can_id, frame.extended, frame.remote, frame.fd, frame.brs, frame.esi, dlc)
     state, stuff, stuffed, table = head.state, head.stuff, head.stuffed, _STUFF_BYTE
     for byte in frame.data:
         state, n, stuffed = table[state << 8 | byte]

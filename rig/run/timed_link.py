@@ -37,7 +37,15 @@ from cantools.database.can import Database
 
 from rig.bus import errors_model as em
 from rig.bus.arbitration import Bus, Transmission, TxQueueFull
-from rig.bus.wire import Bitrates, Frame, FrameTiming, encode, timing, worst_case_timing
+from rig.bus.wire import (
+    Bitrates,
+    Frame,
+    FrameTiming,
+    bits_timing,
+    encode,
+    exact_bits,
+    worst_case_timing,
+)
 from rig.comm.dbc import bus_attribute
 from rig.comm.evidence import Evidence
 from rig.comm.rignames import RigNames, rig_names
@@ -112,11 +120,21 @@ class TimedLink:
         # case, so lockstep and offline runs agree bit for bit (docs/bus.md, limits).
         worst = {by_name[f].frame_id for f in (n.rig_status, n.ecu_status) if f in by_name}
         rates = self.rates
+        # a frame's timing by its bit counts (a few lengths per bus), the status frames' by
+        # their format: asked of every frame, so looked up in plain dicts
+        by_bits: dict[tuple[int, int], FrameTiming] = {}
+        by_format: dict[tuple[int, int, bool, bool, bool], FrameTiming] = {}
 
         def frame_timing(f: Frame) -> FrameTiming:
             if f.can_id in worst and not f.extended:
-                return worst_case_timing(f, rates)
-            return timing(f, rates)
+                key = (f.can_id, len(f.data), f.fd, f.brs, f.remote)
+                if (t := by_format.get(key)) is None:
+                    t = by_format[key] = worst_case_timing(f, rates)
+                return t
+            bits = exact_bits(f)
+            if (t := by_bits.get(bits)) is None:
+                t = by_bits[bits] = bits_timing(*bits, rates)
+            return t
 
         self.faults = tuple(f for f in faults if f.on_wire)
         # no wire faults: the model need not ask of every attempt whether one destroys it
@@ -159,6 +177,8 @@ class TimedLink:
         self.events: list[tuple[int, str, str]] = []
         self.changes: list[dict[str, Any]] = []
         self.max_counters: dict[str, tuple[int, int]] = {n: (0, 0) for n in self.fc}
+        #: an error has raised a node's TEC or REC: successes must count them down
+        self._counted = False
 
     @classmethod
     def of(
@@ -304,38 +324,41 @@ class TimedLink:
 
     def _complete(self, tx: Transmission) -> None:
         st = self.stats
-        st.busy_ns += tx.free_ns - tx.start_ns
-        if tx.error:
+        sender, frame, seq, _, start, eof, free, losses, error = tx
+        st.busy_ns += free - start
+        if error:
             self._error(tx)
             return
-        tag = self._tags.pop((tx.node, tx.seq))
-        tag.done_ns = tx.eof_ns
-        self._head[tx.node] = tx.seq + 1
+        tag = self._tags.pop((sender, seq))
+        tag.done_ns = eof
+        self._head[sender] = seq + 1
         st.frames += 1
-        lat = st.latency_ns.get(tag.name)
+        name = tag.name
+        lat = st.latency_ns.get(name)
         if lat is None:
-            lat = st.latency_ns[tag.name] = array("q")
-        lat.append(tx.eof_ns - tag.sent_ns)
-        if tx.arbitration_losses:
-            st.losses[tag.name] = st.losses.get(tag.name, 0) + tx.arbitration_losses
-        msg = tag.msg if tag.msg is not None else to_message(tx.frame)
-        self.log.append((tx.eof_ns, tx.node, msg))
-        for node, fc in self.fc.items():
-            if not (fc.tec or fc.rec):
-                continue  # a success cannot lower zero counters (the common case: skip it)
-            change = fc.transmit_success() if node == tx.node else fc.receive_success()
-            if change:
-                self._changed(node, change, tx.eof_ns)
+            lat = st.latency_ns[name] = array("q")
+        lat.append(eof - tag.sent_ns)
+        if losses:
+            st.losses[name] = st.losses.get(name, 0) + losses
+        self.log.append((eof, sender, tag.msg if tag.msg is not None else to_message(frame)))
+        if self._counted:  # a success cannot lower zero counters: skipped until an error
+            for node, fc in self.fc.items():
+                if not (fc.tec or fc.rec):
+                    continue
+                change = fc.transmit_success() if node == sender else fc.receive_success()
+                if change:
+                    self._changed(node, change, eof)
         for node in self._recovery:
-            self._credit_node(node, FRAME_RECOVERY_BITS * self.rates.nominal_bit_ns, tx.eof_ns)
-        if tag.kind == "plant" and tag.name == self.sensors_name:
-            for node, frame, waiting in self._waiting.pop(tag.tick, []):
-                waiting.sent_ns = tx.eof_ns + self.exec_ns
-                self._push(waiting.sent_ns, node, frame, waiting)
-        elif tag.kind == "ecu":
+            self._credit_node(node, FRAME_RECOVERY_BITS * self.rates.nominal_bit_ns, eof)
+        kind = tag.kind
+        if kind == "plant" and name == self.sensors_name:
+            for node, queued, waiting in self._waiting.pop(tag.tick, ()):
+                waiting.sent_ns = eof + self.exec_ns
+                self._push(waiting.sent_ns, node, queued, waiting)
+        elif kind == "ecu":
             self._delivered.append(tag)
-            if tag.name == self.actuator_name:  # tick start -> actuator in: the deadline's
-                st.answer_ns.append(tx.eof_ns - tag.tick * self.dt_ns)
+            if name == self.actuator_name:  # tick start -> actuator in: the deadline's
+                st.answer_ns.append(eof - tag.tick * self.dt_ns)
 
     # ------------------------------------------------------------------ errors
     def _corrupt(self, node: str, frame: Frame, start_ns: int) -> int | None:
@@ -360,6 +383,7 @@ class TimedLink:
 
     def _error(self, tx: Transmission) -> None:
         """An attempt destroyed by a bit error: error frames, counters, maybe bus-off."""
+        self._counted = True
         st = self.stats
         st.error_frames += 1
         tag = self._tags[(tx.node, tx.seq)]
