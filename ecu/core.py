@@ -46,6 +46,7 @@ class EcuCounters:
 
 #: Diagnostics of a rejected frame: the controller did not run and no force was sent (NaN).
 _REJECTED_DIAG = (math.nan,) * len(DIAGNOSTIC_FIELDS)
+_STATUS_NAME = {s: s.name for s in E2EStatus}
 
 
 class EcuCore:
@@ -125,7 +126,8 @@ class EcuCore:
     def _on_sensors(self, msg: can.Message, reply: bool) -> list[can.Message]:
         status, values = self._sensors.decode(msg.data)
         c = self.counters
-        c.by_status[status.name] = c.by_status.get(status.name, 0) + 1
+        name = _STATUS_NAME[status]  # not ``status.name``: an enum property, once a frame
+        c.by_status[name] = c.by_status.get(name, 0) + 1
         trusted = status not in (E2EStatus.WRONG_LENGTH, E2EStatus.CRC_ERROR)
         if status is not E2EStatus.OK:
             at = int(values[self._tick]) if trusted else self._last_tick

@@ -108,6 +108,11 @@ class E2EStatus(Enum):
     WRONG_LENGTH = "wrong_length"
     UNKNOWN_ID = "unknown_id"
 
+    # Members are singletons compared by identity, so the identity hash is theirs too. Enum's
+    # own __hash__ is a Python call (hash of the name), and the codec's stats and the ECU's
+    # counters key dicts by status for every frame received.
+    __hash__ = object.__hash__
+
     @property
     def accepted(self) -> bool:
         """Whether the data may be used: OK, or LOST (fresh data after a counted gap)."""
