@@ -243,6 +243,9 @@ class MapLoop:
         self.evidence.add("late_answer", k)
         return Offer.LATE
 
+    def after_send(self) -> None:
+        """Nothing to do once the tick's frames are sent: a rig map's loop models no wire."""
+
     # ------------------------------------------------------------------ plant
     def finish_tick(self, k: int, fresh: bool) -> None:
         self.failsafe = self._failsafe.tick(k, fresh)

@@ -2,8 +2,9 @@
 
 One tick k (docs/architecture.md, "Plant tick semantics"):
 ``begin_tick(k)`` samples x_k and returns a ``TickPlan``: the frames to send (RIG_Sensors,
-RIG_Status every 10 ms) and whether an answer can come; the caller delivers them and hands
-every frame it receives to ``offer(msg, k)``, which says what the frame was (an ``Offer``);
+RIG_Status every 10 ms) and whether an answer can come; the caller delivers them, says so
+(``after_send()``: what need not delay the frames is done then) and hands every frame it
+receives to ``offer(msg, k)``, which says what the frame was (an ``Offer``);
 the caller decides how long to wait (the wait policy lives only in ``rig.run.runner``);
 ``finish_tick(k, fresh)`` applies the latest valid command (zero-order hold, fail-safe zero
 after ``timeout_ticks`` without a fresh one), runs the actuator model, integrates and records.
@@ -216,6 +217,8 @@ class PlantLoop:
         self.link = TimedLink.of(wire, codec.db, self.dt, self.evidence, faults, n)  # None: ideal
         self._ecu_ids = {codec[n.actuator].frame_id, codec[n.ecu_status].frame_id}
         self._wire_offered = False  # an actuator frame went to the link in this tick
+        #: the tick's frames, for the link once they are sent (``after_send``)
+        self._unlinked: tuple[int, list[can.Message]] | None = None
 
     # ------------------------------------------------------------------ frames
     def begin_tick(self, k: int, *, late: bool = False) -> TickPlan:
@@ -246,8 +249,16 @@ class PlantLoop:
         if expect_answer:
             self.sent[self.names.sensors] += 1
         if self.link is not None:
-            self.link.plant_frames(k, out)
+            self._unlinked = (k, out)
         return TickPlan(out, expect_answer)
+
+    def after_send(self) -> None:
+        """The tick's frames are on the bus: queue them on the timed wire now, while the ECU
+        works (the link runs only when an answer is offered, so it sees them the same)."""
+        if self._unlinked is not None:
+            assert self.link is not None
+            self.link.plant_frames(*self._unlinked)
+            self._unlinked = None
 
     def _release_held(self, k: int) -> None:
         """Delayed actuator frames due now reach the plant (as late answers: held commands)."""
@@ -317,6 +328,7 @@ class PlantLoop:
     def offer(self, msg: can.Message, k: int) -> Offer:
         """Take a received frame during tick k and say what it was."""
         if self.link is not None and msg.arbitration_id in self._ecu_ids and not msg.is_extended_id:
+            self.after_send()  # for a caller that calls none (rig sim): the same link state
             return self._offer_timed(msg, k)
         return self._receive(msg, k)
 
@@ -391,6 +403,7 @@ class PlantLoop:
     def finish_tick(self, k: int, fresh: bool) -> None:
         """Apply the held command (or fail-safe zero), integrate tick k, record it."""
         if self.link is not None:  # no answer this tick: late frames may still come in
+            self.after_send()
             if not self._wire_offered:
                 self.link.deliver(k, lambda late: self._receive(late, k))
             self._wire_offered = False

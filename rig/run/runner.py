@@ -188,6 +188,10 @@ def handshake(loop: PlantLoop, bus: can.BusABC, timeout_s: float) -> None:
             )
 
 
+def _nothing(_k: int) -> None:
+    pass
+
+
 def run_plant(
     loop: PlantLoop,
     bus: can.BusABC,
@@ -197,12 +201,17 @@ def run_plant(
     report: TimingReport | None = None,
 ) -> TimingReport:
     """Run every tick of ``loop`` over ``bus``; returns the timing report (``report``, if
-    given, is filled in as the run goes, e.g. for ``on_tick`` to read)."""
+    given, is filled in as the run goes, e.g. for ``on_tick`` to read). ``on_tick(k)`` comes
+    once tick k+1's frames are sent (the last one after the loop), so that what it records
+    does not delay them."""
     n, dt = loop.n_ticks, loop.dt
     realtime = loop.mode == "realtime"
     rep = report if report is not None else TimingReport(mode=loop.mode, ticks_planned=n)
     lateness, latency, wall_time = rep.lateness_us, rep.latency_us, rep.wall_time
     recv, offer, perf = bus.recv, loop.offer, time.perf_counter
+    after_send = loop.after_send
+    tick_done = on_tick if on_tick is not None else _nothing
+    done = -1  # the tick whose ``on_tick`` is due (called after the next tick's sends)
     budget = REALTIME_ANSWER_BUDGET * dt
     cpu0 = time.process_time()
     start = perf()
@@ -238,6 +247,12 @@ def run_plant(
             plan = loop.begin_tick(k, late=late)
             for msg in plan.frames:
                 send_or_lose(bus, loop, msg, k)
+            # what need not delay the frames, done while the ECU answers them: the timed
+            # wire's bookkeeping, and the last tick's recording (a record chunk every 50)
+            after_send()
+            if done >= 0:
+                tick_done(done)
+                done = -1
             if not plan.expect_answer:
                 answer_by = min(answer_by, now + (budget if realtime else DEGRADED_WAIT_S))
             fresh = seen = False
@@ -259,8 +274,7 @@ def run_plant(
             # only a tick that saw no actuator frame at all makes the next ones wait briefly
             degraded = plan.expect_answer and not seen
             loop.finish_tick(k, fresh)
-            if on_tick is not None:
-                on_tick(k)
+            done = k
         else:
             k = n
         for msg in loop.end_messages():
@@ -269,6 +283,8 @@ def run_plant(
         # the bus went away (a crashed server, a dead adapter): stop here and report it; the
         # plant process still saves what it ran (docs/health.md: the run is incomplete)
         rep.bus_error = f"bus failed at tick {k}: {exc}"
+    if done >= 0:
+        tick_done(done)
     rep.ticks_run = len(loop.rows)
     rep.wall_s = perf() - start
     rep.cpu_s = time.process_time() - cpu0
