@@ -109,6 +109,56 @@ def test_capture_lines_are_candumps_byte_for_byte() -> None:
         assert format_line(packet, "rigbus0") == format_log(msg, "rigbus0"), msg
 
 
+def test_lines_formatted_ahead_of_a_flush_keep_their_order_and_count(tmp_path: Path) -> None:
+    from rig.bus.capture_writer import CaptureWriter
+
+    rng = random.Random(12)
+    packets = [_random_packet(rng) for _ in range(50)]
+    out, stats = tmp_path / "capture.log", tmp_path / "capture.clients.json"
+    writer = CaptureWriter(1, _open(out, os.O_WRONLY), "rigbus0", _open(stats, os.O_RDWR))
+    for i, packet in enumerate(packets):
+        writer.add(packet)
+        if i % 3 == 0:
+            writer.format_some(2)  # idle moments: some frames formatted, never written yet
+        if i == 30:
+            writer.flush([])  # a flush on its timer: the stats count every frame seen so far
+            assert json.loads(stats.read_text())["frames"] == 31
+            assert out.read_text().count("\n") == 31
+    assert writer.unformatted > 0
+    writer.close([])
+    expected = "".join(format_line(pk, "rigbus0") + "\n" for pk in packets)
+    assert out.read_text() == expected
+    assert json.loads(stats.read_text())["frames"] == len(packets)
+
+
+@pytest.mark.parametrize("busy_poll_us", [0, 200])
+def test_the_server_formats_the_capture_while_idle_and_a_flush_only_writes(
+    sock_dir: Path, tmp_path: Path, busy_poll_us: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import rig.bus.capture_writer as cw
+
+    monkeypatch.setattr(cw, "FLUSH_S", 60.0)  # no flush on its timer during the test
+    with serving(sock_dir / "bus.sock", verbose=False, busy_poll_us=busy_poll_us) as srv:
+        recorder, tx = RigBus(str(srv.path)), RigBus(str(srv.path))
+        try:
+            out = tmp_path / "capture.log"
+            _record(recorder, out)
+            for i in range(40):
+                tx.send(_counter(i))
+            writer = srv.recorders.writers[0]
+            deadline = time.monotonic() + 20
+            while writer.unformatted or writer.frames + len(writer._lines) < 40:
+                assert time.monotonic() < deadline, "the server never formatted the lines"
+                time.sleep(0.01)
+            assert out.read_bytes() == b""  # formatted ahead, written only by a flush
+            recorder.stop_recording()
+            frames = [int.from_bytes(m.data, "little") for m in read_capture(out)]
+            assert frames == list(range(40))
+        finally:
+            recorder.shutdown()
+            tx.shutdown()
+
+
 def test_the_server_records_every_frame_of_a_flood_in_order_despite_a_slow_reader(
     server: BusServer, tmp_path: Path
 ) -> None:

@@ -38,6 +38,10 @@ LOG = logging.getLogger(__name__)
 FLUSH_S = 0.25
 #: ... or once this many frames wait (bounds the memory of a flood: ~0.1 s at 64k frames/s).
 FLUSH_FRAMES = 8192
+#: Lines formatted at a time when the server has nothing else to do (``format_some``): ~6 µs,
+#: the most a frame that arrives meanwhile waits. Formatting a flush's 0.25 s of frames at
+#: once held the server for 8.5 ms, and a lockstep run with it (docs/machine.md, "Timing").
+FORMAT_BATCH = 4
 
 _CAN_ERR_FLAG = 0x20000000
 _CAN_ERR_MASK = 0x1FFFFFFF
@@ -135,27 +139,41 @@ class CaptureWriter:
         self.iface = iface
         self.frames = 0
         self.broken: str | None = None
-        self._pending: list[bytes] = []
+        self._pending: list[bytes] = []  # frames not yet formatted, oldest first
+        self._lines: list[str] = []  # ... formatted, not yet written (older than _pending)
         self._clients: dict[int, ClientRow] = {}
         self._last_flush = time.monotonic()
         self._stats_text = ""
 
     def add(self, packet: bytes) -> None:
         self._pending.append(packet)
-        if len(self._pending) >= FLUSH_FRAMES:
+        if len(self._pending) + len(self._lines) >= FLUSH_FRAMES:
             self.flush_lines()
 
     def due(self) -> float:
         """time.monotonic() by which the next flush is due."""
         return self._last_flush + FLUSH_S
 
+    @property
+    def unformatted(self) -> int:
+        """Frames waiting to be formatted."""
+        return len(self._pending)
+
+    def format_some(self, n: int) -> None:
+        """Format the oldest ``n`` waiting frames now (written at the next flush)."""
+        batch = self._pending[:n]
+        del self._pending[:n]
+        iface = self.iface
+        self._lines.extend(format_line(pk, iface) + "\n" for pk in batch)
+
     def flush_lines(self) -> None:
+        lines, self._lines = self._lines, []
         pending, self._pending = self._pending, []
-        if pending and self.broken is None:
+        if (lines or pending) and self.broken is None:
             iface = self.iface
-            text = "".join(format_line(pk, iface) + "\n" for pk in pending).encode("ascii")
-            self.frames += len(pending)
-            self._write(text)
+            lines.extend(format_line(pk, iface) + "\n" for pk in pending)
+            self.frames += len(lines)
+            self._write("".join(lines).encode("ascii"))
 
     def _write(self, data: bytes) -> None:
         view = memoryview(data)
@@ -188,7 +206,7 @@ class CaptureWriter:
             return
         doc = {
             "iface": self.iface,
-            "frames": self.frames + len(self._pending),
+            "frames": self.frames + len(self._lines) + len(self._pending),
             "complete": complete,
             "broken": self.broken,
             "clients": [self._clients[k] for k in sorted(self._clients)],
@@ -274,6 +292,17 @@ class Recorders:
     def add(self, packet: bytes) -> None:
         for writer in self.writers:
             writer.add(packet)
+
+    @property
+    def unformatted(self) -> bool:
+        """Some recording has frames waiting to be formatted."""
+        return any(w.unformatted for w in self.writers)
+
+    def format_some(self, n: int = FORMAT_BATCH) -> None:
+        """Format up to ``n`` waiting frames of each recording: for the server's idle moments,
+        so that a flush only writes."""
+        for writer in self.writers:
+            writer.format_some(n)
 
     def due(self) -> float | None:
         return self.next_due if self.writers else None

@@ -41,6 +41,8 @@ LOG = logging.getLogger(__name__)
 DEFAULT_QUEUE_LIMIT = 1000
 #: Packets read from one client per wake-up, so one busy sender cannot starve the loop.
 _READ_BATCH = 64
+#: A ``sched_yield`` that returns this soon ran no other task: the CPU is free (s).
+_ALONE_S = 2e-6
 _SUN_PATH_MAX = 107
 #: A connection that sends no hello within this many seconds is closed (docs/security.md):
 #: a real client sends it right after connecting (rig.bus.interface), far below 2 s.
@@ -317,7 +319,14 @@ class BusServer:
         # when something needs them (a pending hello, an accept pause, the pacer, a recording);
         # measured with tools/bench_rigbus.py (server CPU per relayed frame).
         monotonic, select, recorders = time.monotonic, self._sel.select, self.recorders
-        busy_s, yield_cpu = self.busy_s, os.sched_yield
+        busy_s, yield_cpu, perf = self.busy_s, os.sched_yield, time.perf_counter
+
+        def idle() -> None:  # between the looks of a spin: the CPU to the ECU, else format
+            t = perf()
+            yield_cpu()
+            if recorders.writers and perf() - t < _ALONE_S and recorders.unformatted:
+                recorders.format_some()
+
         now = monotonic()
         idle_since: float | None = now
         try:
@@ -336,9 +345,14 @@ class BusServer:
                     timeout = due if timeout is None else min(timeout, due)
                 ready = None
                 if busy_s:
-                    ready, timeout = busypoll.spin_first(
-                        busy_s, timeout, lambda: select(0), yield_cpu
-                    )
+                    ready, timeout = busypoll.spin_first(busy_s, timeout, lambda: select(0), idle)
+                if not ready and recorders.writers and recorders.unformatted:
+                    # nothing to relay: format the capture's lines a few at a time until a
+                    # frame comes, so that a flush only writes (capture_writer.FORMAT_BATCH)
+                    while recorders.unformatted and not (ready := select(0)):
+                        recorders.format_some()
+                    if not ready:
+                        timeout = 0  # once round the loop: the timers are asked again
                 for key, events in ready or select(timeout):
                     data = key.data
                     if type(data) is _Client:
