@@ -51,7 +51,9 @@ def _agree(folder: Path) -> tuple[dict[str, Any], int]:
     n = int(plant["t"].size)
     assert np.array_equal(plant["t"], np.arange(n) * 1e-3)
     ecu = run.load_record(run.ecu_record, ("tick",))
-    assert ecu["tick"].size == 0 or ecu["tick"].max() < n + CHUNK
+    # at most one chunk lost, and the tick in flight: the plant writes a chunk after the next
+    # tick's frames have gone out (rig.run.runner), so the ECU may have answered that tick
+    assert ecu["tick"].size == 0 or ecu["tick"].max() <= n + CHUNK
     from rig.comm.codec import Codec
     from rig.comm.dbc import load_dbc
 

@@ -474,12 +474,12 @@ def test_the_progress_time_comes_from_the_capture_file_not_off_the_bus(
 def test_the_progress_time_skips_an_unfinished_last_line() -> None:
     from rig.comm.codec import Codec
     from rig.comm.dbc import DEFAULT_DBC
-    from rig.run.capture import _SimTime
+    from rig.run.progress import SimTime
 
     status = Codec()["RIG_Status"]
     values = {s: 0 for s in status.signal_names if s not in ("E2E_Counter", "E2E_CRC")}
     lines = [format_log(status.message_for({**values, "SimTime": t}), "rigbus0") for t in (1, 2)]
-    sim = _SimTime(DEFAULT_DBC, ("RIG_Status", "SimTime"))
+    sim = SimTime(DEFAULT_DBC, ("RIG_Status", "SimTime"))
     sim.see_log_tail(("\n".join(lines) + "\n").encode())
     assert sim.sim_time == 2.0
     cut = lines[0] + "\n" + lines[1][:-4]  # the server was writing the second line

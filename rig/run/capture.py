@@ -26,6 +26,7 @@ from rig.bus.spec import RECEIVE_NOTHING, BusSpec, open_bus
 from rig.comm.dbc import load_dbc
 from rig.comm.frames import RIG_STATUS, SENSORS
 from rig.run.folder import CAPTURE_CLIENTS
+from rig.run.progress import SimTime
 
 
 def iface_name(spec: BusSpec) -> str:
@@ -87,55 +88,6 @@ def _open_out(path: Path, flags: int) -> int:
     return os.open(path, flags | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
 
 
-class _SimTime:
-    """The plant's simulated time off its status frame, for the progress bar."""
-
-    def __init__(self, db_path: Path, status: tuple[str, str] | None) -> None:
-        db = load_dbc(db_path)
-        self.sim_time = 0.0
-        self._rig_status = db.get_message_by_name(status[0]) if status else None
-        self._time_signal = status[1] if status else ""
-        self.status_id = self._rig_status.frame_id if self._rig_status is not None else -1
-
-    def filter(self) -> can.typechecking.CanFilter:
-        """The status frame alone (none at all without one)."""
-        if self._rig_status is None:
-            return RECEIVE_NOTHING[0]
-        ext = bool(self._rig_status.is_extended_frame)
-        mask = 0x1FFFFFFF if ext else 0x7FF
-        return {"can_id": self.status_id, "can_mask": mask, "extended": ext}
-
-    def see(self, msg: can.Message) -> None:
-        status = self._rig_status
-        if status is not None and msg.arbitration_id == self.status_id:
-            self._take(bytes(msg.data))
-
-    def _take(self, data: bytes) -> None:
-        status = self._rig_status
-        if status is not None and len(data) == status.length:
-            values = status.decode(data, decode_choices=False)
-            self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
-
-    def see_log_tail(self, text: bytes) -> None:
-        """The newest status frame among candump ``-L`` lines (``ID#DATA``, ``ID##FDATA``);
-        an unfinished last line is skipped."""
-        if self._rig_status is None:
-            return
-        ext = bool(self._rig_status.is_extended_frame)
-        key = (f" {self.status_id:08X}#" if ext else f" {self.status_id:03X}#").encode()
-        lines = text.split(b"\n")[:-1]  # the part after the last newline may be cut short
-        for line in reversed(lines):
-            at = line.find(key)
-            if at < 0:
-                continue
-            data = line[at + len(key) :]
-            if data.startswith(b"#"):
-                data = data[2:]  # CAN FD: "##" and the flags nibble
-            with contextlib.suppress(ValueError):
-                self._take(bytes.fromhex(data.decode("ascii")))
-            return
-
-
 class _Capture:
     """What both captures share: the bus they listen on and the plant's simulated time off
     its status frame (for the progress bar)."""
@@ -153,7 +105,7 @@ class _Capture:
         self.spec = spec
         self.path = path
         self.bus = open_bus(str(spec), fd=True)
-        self._time = _SimTime(db_path, status)
+        self._time = SimTime(db_path, status)
 
     @property
     def sim_time(self) -> float:
