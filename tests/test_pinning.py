@@ -176,9 +176,11 @@ def test_a_launch_pins_its_processes_as_planned_and_says_so_in_the_summary(
     monkeypatch.setattr(pinning, "read_sample", lambda path="/proc/stat": next(samples))
     monkeypatch.setattr(pinning, "allowed_cpus", lambda: [0, 1])
     seen: dict[str, set[int]] = {}
+    launcher_cpus = os.sched_getaffinity(0)
 
     def look(procs: dict[str, subprocess.Popen[bytes]]) -> None:
         seen.update({name: os.sched_getaffinity(p.pid) for name, p in procs.items()})
+        seen["launcher"] = os.sched_getaffinity(0)  # off the plant's CPU while the rig runs
 
     sc = Scenario().replace(road="bump", case="II", controller="qlf", duration=0.2)
     opts = LaunchOptions(
@@ -193,10 +195,62 @@ def test_a_launch_pins_its_processes_as_planned_and_says_so_in_the_summary(
         else dict.fromkeys(("plant", "ecu", "bus"), 1)
     )
     assert run.summary["run"]["scheduling"]["cpus"] == want
-    assert seen == {"plant": {want["plant"]}, "ecu": {want["ecu"]}}
+    assert seen == {
+        "plant": {want["plant"]},
+        "ecu": {want["ecu"]},
+        "launcher": launcher_cpus - {want["plant"]},
+    }
+    assert os.sched_getaffinity(0) == launcher_cpus  # given back after the run
     # the lockstep plant alone on its CPU spins for its answers, and the server this launch
     # started for the next frame; the plant says so (rig.bus.busypoll)
     spin = BUSY_POLL_US if mode == "lockstep" else 0
     assert run.summary["run"]["scheduling"]["busy_poll_us"] == {"plant": spin, "bus": spin}
     said = (run.folder / "plant.log").read_text()
     assert (f"busy poll {spin} µs" in said) is (spin > 0)
+
+
+def test_a_pin_the_kernel_refuses_is_said_and_the_summary_says_unpinned(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The summary's CPUs are read back from the kernel: a CPU this machine does not have is
+    refused (EINVAL), so the process runs unpinned, and the launch says so once."""
+    import sys
+
+    from rig.bus.spec import parse_spec
+    from rig.comm.dbc import DEFAULT_DBC
+    from rig.run.pinning import CpuPlan
+    from rig.run.processes import LaunchSequence
+    from rig.run.progress import Progress
+
+    missing = max(os.sched_getaffinity(0)) + 64
+    seq = LaunchSequence(
+        starts=[("plant", [sys.executable, "-c", "pass"])], log=lambda name: tmp_path / name,
+        env=dict(os.environ), spec=parse_spec(f"virtual:pin-{os.getpid()}"), db=DEFAULT_DBC,
+        sensors="RIG_Sensors", progress=Progress(0.0, enabled=False), label="pin",
+        cpus=CpuPlan(plant=missing, peer=missing),
+    )  # fmt: skip
+    before = os.sched_getaffinity(0)
+    seq.run()
+    assert seq.sched.cpus == {"plant": None}
+    assert seq.sched.unpinned == {"plant": missing}
+    assert f"could not be pinned to CPU {missing}" in capsys.readouterr().err
+    assert os.sched_getaffinity(0) == before
+
+
+def test_the_launcher_leaves_the_plants_cpu_while_the_rig_runs_and_comes_back() -> None:
+    from rig.run.pinning import keep_off
+
+    before = os.sched_getaffinity(0)
+    plant = min(before)
+    restore = keep_off(plant)
+    try:
+        if len(before) == 1:  # nowhere else to go: it stays, and says there is nothing to undo
+            assert restore is None and os.sched_getaffinity(0) == before
+        else:
+            assert restore == before
+            assert os.sched_getaffinity(0) == before - {plant}
+        assert keep_off(max(before) + 64) is None  # not one of ours: nothing to leave
+    finally:
+        if restore is not None:
+            os.sched_setaffinity(0, restore)
+    assert os.sched_getaffinity(0) == before

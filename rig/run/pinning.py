@@ -249,3 +249,30 @@ def pin(pid: int, cpu: int | None) -> None:
     if cpu is not None:
         with contextlib.suppress(OSError):  # the process may have exited already
             os.sched_setaffinity(pid, {cpu})
+
+
+def pinned_cpu(pid: int) -> int | None:
+    """The one CPU process ``pid`` may run on, as the kernel has it (None: several, or the
+    process is gone): what the summary records, not what was asked."""
+    try:
+        cpus = os.sched_getaffinity(pid)
+    except (OSError, AttributeError):
+        return None
+    return next(iter(cpus)) if len(cpus) == 1 else None
+
+
+def keep_off(cpu: int | None) -> set[int] | None:
+    """Move this process (the launcher) off ``cpu``, the plant's, if another CPU is allowed:
+    a lockstep plant spins there, and a real-time rig has it to itself. Returns the CPUs to
+    restore afterwards (None: nothing changed)."""
+    if cpu is None or not hasattr(os, "sched_getaffinity"):
+        return None
+    before = os.sched_getaffinity(0)
+    rest = before - {cpu}
+    if not rest or rest == before:
+        return None
+    try:
+        os.sched_setaffinity(0, rest)
+    except OSError:
+        return None
+    return before

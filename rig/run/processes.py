@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import os
 import signal
 import subprocess
 import sys
@@ -27,7 +28,7 @@ from rig.bus.spec import BusSpec, ServerHandle, open_bus
 from rig.comm.dbc import load_dbc
 from rig.errors import RigError
 from rig.run.capture import BusCapture, ServerCapture
-from rig.run.pinning import CpuPlan, release_cpu
+from rig.run.pinning import CpuPlan, keep_off, pinned_cpu, release_cpu
 from rig.run.pinning import pin as _pin
 from rig.run.progress import Progress
 from rig.run.sched import Scheduling, set_fifo
@@ -81,14 +82,19 @@ class LaunchSequence:
             for s in (signal.SIGINT, signal.SIGTERM):
                 old[s] = signal.signal(s, on_signal)
         capture = self.capture
+        restore: set[int] | None = None
         try:
             refuse_busy_bus(capture.bus if capture else None, self.spec, self.db, self.sensors,
                             self.check_bus)  # fmt: skip
             if capture is not None:
                 capture.start()
             self._start(logs)
+            restore = keep_off(self.cpus.plant)  # started: the launcher leaves the plant's CPU
             if self.sched.refused:
                 print(f"rig launch: {self.sched.refused}", file=sys.stderr)
+            for name, cpu in self.sched.unpinned.items():
+                print(f"rig launch: the {name} could not be pinned to CPU {cpu} (the kernel "
+                      "refused it): it runs unpinned", file=sys.stderr)  # fmt: skip
             if self.after_start is not None:
                 stopper = self.after_start(procs)
             plant = procs["plant"]
@@ -120,11 +126,24 @@ class LaunchSequence:
                 signal.signal(s, h)
             if self.server is not None:
                 self.server.stop()
+            if restore is not None:
+                with contextlib.suppress(OSError):
+                    os.sched_setaffinity(0, restore)
             release_cpu()
+
+    def _took(self, name: str, pid: int, cpu: int | None) -> None:
+        """Record where ``name`` runs, as the kernel has it; a refused pin is said."""
+        if cpu is None:
+            self.sched.cpus[name] = None
+            return
+        got = pinned_cpu(pid)
+        self.sched.cpus[name] = got
+        if got != cpu:
+            self.sched.unpinned[name] = cpu
 
     def _start(self, logs: list[IO[bytes]]) -> None:
         if self.server is not None:
-            self.sched.cpus["bus"] = self.cpus.of("bus")
+            self._took("bus", self.server.pid, self.cpus.of("bus"))
         if self.rt_priority is not None and self.server is not None:
             # the bus server this launch started relays every frame between the plant and
             # the ECU: left at the ordinary policy, SCHED_FIFO clients on its CPU starve it
@@ -143,7 +162,7 @@ class LaunchSequence:
             # background traffic is another node, not part of the rig: off the rig's CPU
             cpu = other_cpu(self.cpus.plant) if name == "traffic" else self.cpus.of(name)
             _pin(self.procs[name].pid, cpu)
-            self.sched.cpus[name] = cpu
+            self._took(name, self.procs[name].pid, cpu)
             if self.rt_priority is not None:
                 set_fifo(self.sched, name, self.procs[name].pid, self.rt_priority)
 

@@ -32,8 +32,11 @@ class Scheduling:
     priority: int = 0
     refused: str | None = None  # why SCHED_FIFO was not set, if it was asked for
     processes: dict[str, str] = field(default_factory=dict)
-    #: the CPU each process was pinned to (None: not pinned; rig.run.pinning)
+    #: the one CPU each process runs on, read back from the kernel after pinning (None: not
+    #: pinned, or the pin did not take; rig.run.pinning)
     cpus: dict[str, int | None] = field(default_factory=dict)
+    #: processes whose pin the kernel refused: the CPU that was asked (they run unpinned)
+    unpinned: dict[str, int] = field(default_factory=dict)
     #: µs the plant, and the bus server the launch started, spin on their sockets before they
     #: block (rig.bus.busypoll); 0: they block at once
     busy_poll_us: dict[str, int] = field(default_factory=dict)
