@@ -231,26 +231,43 @@ def test_a_pin_the_kernel_refuses_is_said_and_the_summary_says_unpinned(
     )  # fmt: skip
     before = os.sched_getaffinity(0)
     seq.run()
-    assert seq.sched.cpus == {"plant": None}
+    # as the kernel has it: several CPUs (None), or the only one this machine lets it use
+    assert seq.sched.cpus == {"plant": next(iter(before)) if len(before) == 1 else None}
     assert seq.sched.unpinned == {"plant": missing}
     assert f"could not be pinned to CPU {missing}" in capsys.readouterr().err
     assert os.sched_getaffinity(0) == before
 
 
 def test_the_launcher_leaves_the_plants_cpu_while_the_rig_runs_and_comes_back() -> None:
-    from rig.run.pinning import keep_off
+    import threading
+
+    from rig.run.pinning import keep_off, set_threads
 
     before = os.sched_getaffinity(0)
     plant = min(before)
+    look, seen = threading.Event(), threading.Event()
+    reader: dict[str, set[int]] = {}
+
+    def capture_reader() -> None:  # a thread started before, as the vcan capture's is
+        look.wait(10)
+        reader["cpus"] = os.sched_getaffinity(0)
+        seen.set()
+
+    thread = threading.Thread(target=capture_reader, daemon=True)
+    thread.start()
     restore = keep_off(plant)
     try:
+        look.set()
+        assert seen.wait(10)
         if len(before) == 1:  # nowhere else to go: it stays, and says there is nothing to undo
             assert restore is None and os.sched_getaffinity(0) == before
+            assert reader["cpus"] == before
         else:
             assert restore == before
-            assert os.sched_getaffinity(0) == before - {plant}
+            assert os.sched_getaffinity(0) == reader["cpus"] == before - {plant}
         assert keep_off(max(before) + 64) is None  # not one of ours: nothing to leave
     finally:
         if restore is not None:
-            os.sched_setaffinity(0, restore)
+            set_threads(restore)
+        thread.join(10)
     assert os.sched_getaffinity(0) == before

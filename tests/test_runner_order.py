@@ -2,8 +2,8 @@
 
 The bus is in-process: every frame sent is answered at once by the real ``EcuCore``, so the
 order of the plant's calls is exact, not timed. What must not delay the frames (the timed
-wire's bookkeeping, the last tick's recording) comes after the sends; the result is still the
-offline ``rig sim --impl hil`` bit for bit.
+wire's bookkeeping, the last tick's record chunk) comes after the sends; the result is still
+the offline ``rig sim --impl hil`` bit for bit.
 """
 
 from __future__ import annotations
@@ -35,10 +35,11 @@ class EcuBus(can.BusABC):
         self._replies.extend(self.core.on_message(msg))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self.log.append(("recv", -1))
         return (self._replies.popleft() if self._replies else None), False
 
 
-def test_the_wire_and_the_recording_wait_until_the_frames_are_sent() -> None:
+def test_the_wire_and_the_record_chunks_wait_until_the_frames_are_sent() -> None:
     sc = Scenario(road="random", duration=0.05, impl="hil")
     wire = WireSpec("timed")
     loop = PlantLoop(sc, Codec(), wire=wire)
@@ -52,7 +53,8 @@ def test_the_wire_and_the_recording_wait_until_the_frames_are_sent() -> None:
 
     loop.link.plant_frames = plant_frames  # type: ignore[method-assign]
     bus = EcuBus(make_ecu_core(sc, Codec()), log)
-    run_plant(loop, bus, on_tick=lambda k: log.append(("on_tick", k)))
+    run_plant(loop, bus, on_tick=lambda k: log.append(("on_tick", k)),
+              off_path=lambda k: log.append(("off_path", k)))  # fmt: skip
     bus.shutdown()
 
     sensors = loop.codec["RIG_Sensors"].frame_id
@@ -61,11 +63,14 @@ def test_the_wire_and_the_recording_wait_until_the_frames_are_sent() -> None:
     for k, at in enumerate(sent_at):
         nxt = sent_at[k + 1] if k + 1 < len(sent_at) else len(log)
         tick = log[at:nxt]
-        assert tick.index(("wire", k)) > 0  # after the sensor frame went out
+        # the link gets the frames after they went out, before the plant looks for an answer
+        assert 0 < tick.index(("wire", k)) < tick.index(("recv", -1))
+        # the tick's own hook at its end; the last tick's record chunk after these sends
+        assert tick.index(("on_tick", k)) > tick.index(("recv", -1))
         if k > 0:
-            assert ("on_tick", k - 1) in tick  # the last tick's recording, after the sends
-    assert log[-1] == ("on_tick", sc.n_ticks - 1)
-    assert [k for what, k in log if what == "on_tick"] == list(range(sc.n_ticks))
+            assert tick.index(("off_path", k - 1)) < tick.index(("recv", -1))
+    assert log[-1] == ("off_path", sc.n_ticks - 1)
+    assert [k for what, k in log if what == "off_path"] == list(range(sc.n_ticks))
 
     plant, _, _ = run_offline_hil(sc, wire=wire)
     record = loop.record()

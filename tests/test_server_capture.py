@@ -460,12 +460,14 @@ def test_the_progress_time_comes_from_the_capture_file_not_off_the_bus(
     try:
         for t in (0.5, 1.25, 2.75):
             tx.send(status.message_for({**values, "SimTime": t}))
+            for i in range(400):  # other traffic after it: 24 KB of lines, read as they come
+                tx.send(_counter(i))
             deadline = time.monotonic() + 20
             while capture.sim_time != t:  # the server's flush timer puts the line on disk
                 assert time.monotonic() < deadline, f"SimTime {t} never read from {out}"
                 time.sleep(0.02)
         assert server.stats.frames_out == 0  # none of the frames went to the launcher
-        assert sum(1 for _ in read_capture(out)) == 3
+        assert sum(1 for _ in read_capture(out)) == 3 * 401
     finally:
         tx.shutdown()
         capture.stop()

@@ -156,11 +156,13 @@ class CaptureWriter:
 
     @property
     def unformatted(self) -> int:
-        """Frames waiting to be formatted."""
-        return len(self._pending)
+        """Frames waiting to be formatted (none once the capture broke: nothing is written)."""
+        return len(self._pending) if self.broken is None else 0
 
     def format_some(self, n: int) -> None:
         """Format the oldest ``n`` waiting frames now (written at the next flush)."""
+        if self.broken is not None:
+            return
         batch = self._pending[:n]
         del self._pending[:n]
         iface = self.iface

@@ -43,6 +43,9 @@ DEFAULT_QUEUE_LIMIT = 1000
 _READ_BATCH = 64
 #: A ``sched_yield`` that returns this soon ran no other task: the CPU is free (s).
 _ALONE_S = 2e-6
+#: Before it blocks with lines left to format, the server yields this many times in a row to
+#: other tasks that want its CPU (each may finish and leave it free), then gives up till later.
+_YIELDS_TO_OTHERS = 4
 _SUN_PATH_MAX = 107
 #: A connection that sends no hello within this many seconds is closed (docs/security.md):
 #: a real client sends it right after connecting (rig.bus.interface), far below 2 s.
@@ -321,11 +324,15 @@ class BusServer:
         monotonic, select, recorders = time.monotonic, self._sel.select, self.recorders
         busy_s, yield_cpu, perf = self.busy_s, os.sched_yield, time.perf_counter
 
-        def idle() -> None:  # between the looks of a spin: the CPU to the ECU, else format
+        def idle() -> bool:
+            """The CPU to whoever else wants it (the ECU beside the server); if nobody ran,
+            a few of the capture's lines are formatted (True)."""
             t = perf()
             yield_cpu()
-            if recorders.writers and perf() - t < _ALONE_S and recorders.unformatted:
-                recorders.format_some()
+            if perf() - t >= _ALONE_S or not (recorders.writers and recorders.unformatted):
+                return False
+            recorders.format_some()
+            return True
 
         now = monotonic()
         idle_since: float | None = now
@@ -346,13 +353,19 @@ class BusServer:
                 ready = None
                 if busy_s:
                     ready, timeout = busypoll.spin_first(busy_s, timeout, lambda: select(0), idle)
-                if not ready and recorders.writers and recorders.unformatted:
-                    # nothing to relay: format the capture's lines a few at a time until a
-                    # frame comes, so that a flush only writes (capture_writer.FORMAT_BATCH)
-                    while recorders.unformatted and not (ready := select(0)):
-                        recorders.format_some()
-                    if not ready:
-                        timeout = 0  # once round the loop: the timers are asked again
+                if not ready and timeout != 0 and recorders.writers and recorders.unformatted:
+                    # nothing to relay: format the capture's lines a few at a time while
+                    # nothing else wants the CPU, no frame comes and no timer is due, so that
+                    # a flush only writes (capture_writer.FORMAT_BATCH)
+                    began, others = perf(), 0
+                    while recorders.unformatted and others < _YIELDS_TO_OTHERS:
+                        if ready := select(0):
+                            break
+                        others = 0 if idle() else others + 1
+                        if timeout is not None and perf() - began >= timeout:
+                            break
+                    if not ready and timeout is not None:
+                        timeout = max(0.0, timeout - (perf() - began))
                 for key, events in ready or select(timeout):
                     data = key.data
                     if type(data) is _Client:

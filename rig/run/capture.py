@@ -121,9 +121,10 @@ class ServerCapture(_Capture):
     The server ends the recording when this bus disconnects, so a killed launcher leaves a
     closed capture behind."""
 
-    #: Bytes of the capture's end read for the progress bar: tens of lines, the status frame
-    #: among them (the server writes whole lines, every ``capture_writer.FLUSH_S``).
-    TAIL_BYTES = 8192
+    #: The progress bar reads what the server wrote since it last looked, at most this much
+    #: (more, after a flood: only the last ``TAIL_BYTES``, where the newest status frame is).
+    MAX_READ = 1 << 20
+    TAIL_BYTES = 1 << 16
 
     def __init__(
         self,
@@ -135,10 +136,12 @@ class ServerCapture(_Capture):
     ) -> None:
         super().__init__(spec, db_path, path, status=status)
         self._recording = False
+        self._read_to = 0  # bytes of the capture the progress bar has looked at
+        self._partial = b""  # ... and the unfinished line at their end
 
     def start(self) -> None:
-        """Recording from now on (returns once the server records), then only status frames
-        wake this process."""
+        """Recording from now on (returns once the server records); no frame reaches this
+        bus after that."""
         fds = [_open_out(self.path, os.O_WRONLY), _open_out(clients_path(self.path), os.O_RDWR)]
         try:
             self.bus.record(fds[0], iface_name(self.spec), fds[1])  # type: ignore[attr-defined]
@@ -151,11 +154,20 @@ class ServerCapture(_Capture):
     @property
     def sim_time(self) -> float:
         """The newest status frame's simulated time the server has written to the capture."""
-        with contextlib.suppress(OSError):
+        try:
             with open(self.path, "rb") as f:
                 end = f.seek(0, os.SEEK_END)
-                f.seek(max(0, end - self.TAIL_BYTES))
-                self._time.see_log_tail(f.read())
+                start = self._read_to
+                if end - start > self.MAX_READ:  # a flood: its tail is enough
+                    start, self._partial = end - self.TAIL_BYTES, b""
+                f.seek(start)
+                text = self._partial + f.read(end - start)
+        except OSError:
+            return self._time.sim_time
+        self._read_to = end
+        cut = text.rfind(b"\n") + 1
+        self._partial = text[cut:]
+        self._time.see_log_tail(text[:cut])
         return self._time.sim_time
 
     def stop(self) -> None:

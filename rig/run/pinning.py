@@ -252,27 +252,39 @@ def pin(pid: int, cpu: int | None) -> None:
 
 
 def pinned_cpu(pid: int) -> int | None:
-    """The one CPU process ``pid`` may run on, as the kernel has it (None: several, or the
-    process is gone): what the summary records, not what was asked."""
+    """The one CPU process ``pid`` may run on, as the kernel has it (None: several): what the
+    summary records, not what was asked. ProcessLookupError if the process is gone."""
     try:
         cpus = os.sched_getaffinity(pid)
+    except ProcessLookupError:
+        raise
     except (OSError, AttributeError):
         return None
     return next(iter(cpus)) if len(cpus) == 1 else None
 
 
 def keep_off(cpu: int | None) -> set[int] | None:
-    """Move this process (the launcher) off ``cpu``, the plant's, if another CPU is allowed:
-    a lockstep plant spins there, and a real-time rig has it to itself. Returns the CPUs to
-    restore afterwards (None: nothing changed)."""
+    """Move this process (the launcher: every thread of it, a capture reader too) off
+    ``cpu``, the plant's, if another CPU is allowed: a lockstep plant spins there, and a
+    real-time rig has it to itself. Returns the CPUs to give back with ``set_threads``
+    (None: nothing changed)."""
     if cpu is None or not hasattr(os, "sched_getaffinity"):
         return None
     before = os.sched_getaffinity(0)
     rest = before - {cpu}
     if not rest or rest == before:
         return None
-    try:
-        os.sched_setaffinity(0, rest)
-    except OSError:
-        return None
+    set_threads(rest)
     return before
+
+
+def set_threads(cpus: set[int]) -> None:
+    """``sched_setaffinity`` for every thread of this process (it sets one thread only; new
+    threads take their creator's)."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            os.sched_setaffinity(tid, cpus)

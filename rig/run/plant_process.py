@@ -140,10 +140,9 @@ def run_plant_process(
     chunk = max(1, round(CHUNK_S / scenario.dt))
     writer = RecordWriter(out.plant_record, PLANT_FIELDS, chunk) if out is not None else None
 
-    def on_tick(k: int) -> None:
+    def write_chunk(k: int) -> None:
         if writer is not None and (k + 1) % chunk == 0:
             writer.write_new(loop.rows)  # at most one chunk is lost if this process dies
-        log.on_tick(k)
 
     # what the plant consumes, and its own IDs: a frame of those from elsewhere is a second
     # sender; nothing else reaches its receive queue (a flood of other IDs cannot fill it)
@@ -163,7 +162,8 @@ def run_plant_process(
         except can.CanError as exc:
             report.bus_error = f"bus failed during the handshake: {exc}"
         else:
-            run_plant(loop, bus, should_stop=stop, on_tick=on_tick, report=report)
+            run_plant(loop, bus, should_stop=stop, on_tick=log.on_tick, off_path=write_chunk,
+                      report=report)  # fmt: skip
     finally:
         if writer is not None:
             writer.close(loop.rows)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import os
 import signal
 import subprocess
 import sys
@@ -28,7 +27,7 @@ from rig.bus.spec import BusSpec, ServerHandle, open_bus
 from rig.comm.dbc import load_dbc
 from rig.errors import RigError
 from rig.run.capture import BusCapture, ServerCapture
-from rig.run.pinning import CpuPlan, keep_off, pinned_cpu, release_cpu
+from rig.run.pinning import CpuPlan, keep_off, pinned_cpu, release_cpu, set_threads
 from rig.run.pinning import pin as _pin
 from rig.run.progress import Progress
 from rig.run.sched import Scheduling, set_fifo
@@ -108,6 +107,8 @@ class LaunchSequence:
             if (ecu := procs.get("ecu")) is not None:
                 stop_within_grace(ecu)
         finally:
+            if restore is not None:  # first: whatever fails below, the CPUs come back
+                set_threads(restore)
             if (traffic := procs.get("traffic")) is not None and traffic.poll() is None:
                 traffic.send_signal(signal.SIGTERM)  # background traffic ends with the run
                 with contextlib.suppress(subprocess.TimeoutExpired):
@@ -126,9 +127,6 @@ class LaunchSequence:
                 signal.signal(s, h)
             if self.server is not None:
                 self.server.stop()
-            if restore is not None:
-                with contextlib.suppress(OSError):
-                    os.sched_setaffinity(0, restore)
             release_cpu()
 
     def _took(self, name: str, pid: int, cpu: int | None) -> None:
@@ -136,10 +134,14 @@ class LaunchSequence:
         if cpu is None:
             self.sched.cpus[name] = None
             return
-        got = pinned_cpu(pid)
+        try:
+            got = pinned_cpu(pid)
+        except ProcessLookupError:  # it has exited already: nothing was refused
+            got = None
+        else:
+            if got != cpu:
+                self.sched.unpinned[name] = cpu
         self.sched.cpus[name] = got
-        if got != cpu:
-            self.sched.unpinned[name] = cpu
 
     def _start(self, logs: list[IO[bytes]]) -> None:
         if self.server is not None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import sys
 from pathlib import Path
 from typing import IO
@@ -79,6 +78,10 @@ class SimTime:
             data = line[at + len(key) :]
             if data.startswith(b"#"):
                 data = data[2:]  # CAN FD: "##" and the flags nibble
-            with contextlib.suppress(ValueError):
-                self._take(bytes.fromhex(data.decode("ascii")))
-            return
+            try:
+                payload = bytes.fromhex(data.decode("ascii"))
+            except ValueError:
+                continue  # not a data frame's payload (a remote frame's "R"): an older one
+            if self._rig_status is not None and len(payload) == self._rig_status.length:
+                self._take(payload)
+                return

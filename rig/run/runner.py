@@ -198,12 +198,15 @@ def run_plant(
     *,
     should_stop: Callable[[], bool] = lambda: False,
     on_tick: Callable[[int], None] | None = None,
+    off_path: Callable[[int], None] | None = None,
     report: TimingReport | None = None,
 ) -> TimingReport:
     """Run every tick of ``loop`` over ``bus``; returns the timing report (``report``, if
-    given, is filled in as the run goes, e.g. for ``on_tick`` to read). ``on_tick(k)`` comes
-    once tick k+1's frames are sent (the last one after the loop), so that what it records
-    does not delay them."""
+    given, is filled in as the run goes, e.g. for ``on_tick`` to read). ``on_tick(k)`` runs
+    right after tick k; ``off_path(k)`` is tick k's work that must not delay the frames (a
+    record chunk): in lockstep it runs once tick k+1's frames are sent, while the ECU answers
+    them (the last one after the loop); in real time right after ``on_tick``, as the tick's
+    answer window is the budget's."""
     n, dt = loop.n_ticks, loop.dt
     realtime = loop.mode == "realtime"
     rep = report if report is not None else TimingReport(mode=loop.mode, ticks_planned=n)
@@ -211,7 +214,8 @@ def run_plant(
     recv, offer, perf = bus.recv, loop.offer, time.perf_counter
     after_send = loop.after_send
     tick_done = on_tick if on_tick is not None else _nothing
-    done = -1  # the tick whose ``on_tick`` is due (called after the next tick's sends)
+    deferred = off_path if off_path is not None else _nothing
+    done = -1  # lockstep: the tick whose ``off_path`` is due after the next tick's sends
     budget = REALTIME_ANSWER_BUDGET * dt
     cpu0 = time.process_time()
     start = perf()
@@ -248,15 +252,15 @@ def run_plant(
             for msg in plan.frames:
                 send_or_lose(bus, loop, msg, k)
             # what need not delay the frames, done while the ECU answers them: the timed
-            # wire's bookkeeping, and the last tick's recording (a record chunk every 50)
+            # wire's bookkeeping, and the last tick's record chunk (every 50 ticks)
             after_send()
             if done >= 0:
-                tick_done(done)
+                deferred(done)
                 done = -1
             if not plan.expect_answer:
                 answer_by = min(answer_by, now + (budget if realtime else DEGRADED_WAIT_S))
             fresh = seen = False
-            remaining = answer_by - now
+            remaining = answer_by - perf()
             while remaining > 0:
                 got = recv(timeout=remaining)
                 if got is None:
@@ -274,7 +278,11 @@ def run_plant(
             # only a tick that saw no actuator frame at all makes the next ones wait briefly
             degraded = plan.expect_answer and not seen
             loop.finish_tick(k, fresh)
-            done = k
+            tick_done(k)
+            if realtime:
+                deferred(k)
+            else:
+                done = k
         else:
             k = n
         for msg in loop.end_messages():
@@ -284,7 +292,7 @@ def run_plant(
         # plant process still saves what it ran (docs/health.md: the run is incomplete)
         rep.bus_error = f"bus failed at tick {k}: {exc}"
     if done >= 0:
-        tick_done(done)
+        deferred(done)
     rep.ticks_run = len(loop.rows)
     rep.wall_s = perf() - start
     rep.cpu_s = time.process_time() - cpu0
