@@ -115,9 +115,10 @@ class _Capture:
 class ServerCapture(_Capture):
     """rigbus: the server writes every frame it fans out to ``path`` (and the clients' drops
     beside it); this bus only asks for it and receives nothing. The progress bar's simulated
-    time comes from the newest status frame in the capture file's tail, read when asked (ten
-    times a second): taking every status frame off the bus woke the launcher on a rig CPU 700
-    times a second in lockstep and cost the run 8 % of its ticks (docs/machine.md, "Timing").
+    time comes from the newest status frame the server has written to the capture, read on
+    from where the bar last looked when it asks (ten times a second): taking every status
+    frame off the bus woke the launcher on a rig CPU 700 times a second in lockstep and cost
+    the run 8 % of its ticks (docs/machine.md, "Timing").
     The server ends the recording when this bus disconnects, so a killed launcher leaves a
     closed capture behind."""
 

@@ -57,11 +57,14 @@ class SimTime:
         if status is not None and msg.arbitration_id == self.status_id:
             self._take(bytes(msg.data))
 
-    def _take(self, data: bytes) -> None:
+    def _take(self, data: bytes) -> bool:
+        """The simulated time of a status frame's payload; False if it is none (its length)."""
         status = self._rig_status
-        if status is not None and len(data) == status.length:
-            values = status.decode(data, decode_choices=False)
-            self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
+        if status is None or len(data) != status.length:
+            return False
+        values = status.decode(data, decode_choices=False)
+        self.sim_time = float(values[self._time_signal])  # type: ignore[call-overload, arg-type]
+        return True
 
     def see_log_tail(self, text: bytes) -> None:
         """The newest status frame among candump ``-L`` lines (``ID#DATA``, ``ID##FDATA``);
@@ -82,6 +85,5 @@ class SimTime:
                 payload = bytes.fromhex(data.decode("ascii"))
             except ValueError:
                 continue  # not a data frame's payload (a remote frame's "R"): an older one
-            if self._rig_status is not None and len(payload) == self._rig_status.length:
-                self._take(payload)
+            if self._take(payload):
                 return
