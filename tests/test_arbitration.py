@@ -267,6 +267,38 @@ def test_step_completes_what_advance_does_at_the_same_instants(seed: int) -> Non
     assert _stepped(make(), releases, 2_000 * MS) == expected
 
 
+def test_a_timing_given_at_send_stands_for_the_buses_own() -> None:
+    # The timed link times the plant's frames before it queues them: the bus must then use that
+    # timing and never ask its own, with the result the same as when it asks.
+    rng = random.Random(7)
+    releases = [
+        Release(rng.randrange(0, 40) * 26_500, rng.choice("ab"), Frame(rng.randrange(0x800),
+                bytes(rng.randrange(9))))
+        for _ in range(120)
+    ]  # fmt: skip
+    releases.sort(key=lambda r: r.at_ns)
+    asked: list[Frame] = []
+
+    def counting(frame: Frame) -> FrameTiming:
+        asked.append(frame)
+        return worst_case_timing(frame, FD_RATES)
+
+    def run(bus: Bus, given: bool) -> list[Transmission]:
+        for n in "ab":
+            bus.add_node(n, txqueuelen=100)
+        out: list[Transmission] = []
+        for r in releases:
+            out += bus.advance(r.at_ns)
+            bus.send(r.node, r.frame, worst_case_timing(r.frame, FD_RATES) if given else None)
+        return out + bus.advance(100 * MS)
+
+    expected = run(Bus(FD_RATES, timing=lambda f: worst_case_timing(f, FD_RATES)), given=False)
+    assert run(Bus(FD_RATES, timing=counting), given=True) == expected
+    assert asked == []
+    # and it is what decides: the exact timing differs from the worst case the frames were given
+    assert run(Bus(FD_RATES), given=False) != expected
+
+
 # --- the oracle: revised CAN schedulability analysis ------------------------------------------
 
 

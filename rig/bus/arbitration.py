@@ -97,6 +97,7 @@ class _Pending:
     seq: int
     queued_ns: int
     key: tuple[int, ...]
+    timing: FrameTiming | None  # the frame's, if the sender knew it (else asked at the start)
     losses: int = 0
 
 
@@ -164,12 +165,14 @@ class Bus:
         """Frames of ``node`` not yet confirmed (mailbox included)."""
         return len(self._nodes[node].queue)
 
-    def send(self, node: str, frame: Frame) -> None:
-        """Queue ``frame`` at ``now_ns``; ``TxQueueFull`` when mailbox and queue are taken."""
+    def send(self, node: str, frame: Frame, timing: FrameTiming | None = None) -> None:
+        """Queue ``frame`` at ``now_ns``; ``TxQueueFull`` when mailbox and queue are taken.
+        ``timing``: what the bus's ``timing`` would say of ``frame``, if the caller has it
+        already (the timed link works it out for the plant's frames while the ECU answers)."""
         n = self._nodes[node]
         if len(n.queue) >= n.txqueuelen + 1:
             raise TxQueueFull(node, n.txqueuelen)
-        n.queue.append(_Pending(frame, n.sent, self.now_ns, wire.arbitration_field(frame)))
+        n.queue.append(_Pending(frame, n.sent, self.now_ns, wire.arbitration_field(frame), timing))
         n.sent += 1
 
     def drop_queue(self, node: str) -> int:
@@ -291,7 +294,8 @@ class Bus:
         head = winner.queue[0]
         aborted = self._corrupt(winner.name, head.frame, start) if self._corrupt else None
         if aborted is None:
-            t = self._timing(head.frame)
+            if (t := head.timing) is None:
+                t = self._timing(head.frame)
             eof, free = start + t.eof_ns, start + t.total_ns
         else:
             eof = free = start + aborted

@@ -391,8 +391,9 @@ def bits_timing(nominal_bits: int, data_bits: int, rates: Bitrates) -> FrameTimi
 
 
 def timing(frame: Frame, rates: Bitrates) -> FrameTiming:
-    """Exact timing of ``frame`` at ``rates``, from its actual stuff bits (``exact_bits``)."""
-    return _timing(*exact_bits(frame), rates)
+    """Exact timing of ``frame`` at ``rates``, from its actual stuff bits (``exact_bits``,
+    cached: callers such as the real-time pacer see the same traffic frames again and again)."""
+    return _timing(*cached_exact_bits(frame), rates)
 
 
 def _stuff_step(state: int, bit: int) -> tuple[int, bool]:
@@ -471,7 +472,6 @@ def _head(
 _TAIL_BITS = 2 + EOF_BITS + INTERMISSION_BITS
 
 
-@lru_cache(maxsize=4096)
 def exact_bits(frame: Frame) -> tuple[int, int]:
     """(nominal, data) bits of ``frame`` as ``encode`` lays them out, counted without building
     the sequence (the timed bus asks this of every frame; tests/test_wire.py checks it equals
@@ -499,6 +499,12 @@ def exact_bits(frame: Frame) -> tuple[int, int]:
     esi = 36 if frame.extended else 17
     nominal = esi + head.stuff_before_esi + _TAIL_BITS
     return nominal, n_bits - esi + stuff - head.stuff_before_esi + crc_field + 1
+
+
+#: ``exact_bits`` behind a cache, for frames that come again (traffic, a paced bus). Not for
+#: the rig's own frames: their counters and CRCs make every one new, and a miss costs 0.5 µs
+#: more than the count itself (hashing the frame, the LRU's bookkeeping).
+cached_exact_bits = lru_cache(maxsize=4096)(exact_bits)
 
 
 def worst_case_bits(frame: Frame) -> tuple[int, int]:

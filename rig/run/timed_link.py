@@ -42,6 +42,7 @@ from rig.bus.wire import (
     Frame,
     FrameTiming,
     bits_timing,
+    cached_exact_bits,
     encode,
     exact_bits,
     worst_case_timing,
@@ -73,6 +74,7 @@ class Sent:
     done_ns: int = -1  # end of EOF once delivered
     lost: bool = False
     hit: bool = False  # a biterror fault destroyed an attempt of it already
+    timing: FrameTiming | None = None  # known before it is queued (None: the bus asks)
 
 
 @dataclass
@@ -125,13 +127,15 @@ class TimedLink:
         by_bits: dict[tuple[int, int], FrameTiming] = {}
         by_format: dict[tuple[int, int, bool, bool, bool], FrameTiming] = {}
 
-        def frame_timing(f: Frame) -> FrameTiming:
+        def frame_timing(
+            f: Frame, bits_of: Callable[[Frame], tuple[int, int]] = exact_bits
+        ) -> FrameTiming:
             if f.can_id in worst and not f.extended:
                 key = (f.can_id, len(f.data), f.fd, f.brs, f.remote)
                 if (t := by_format.get(key)) is None:
                     t = by_format[key] = worst_case_timing(f, rates)
                 return t
-            bits = exact_bits(f)
+            bits = bits_of(f)
             if (t := by_bits.get(bits)) is None:
                 t = by_bits[bits] = bits_timing(*bits, rates)
             return t
@@ -140,6 +144,7 @@ class TimedLink:
         # no wire faults: the model need not ask of every attempt whether one destroys it
         corrupt = self._corrupt if self.faults else None
         self.bus = Bus(self.rates, timing=frame_timing, corrupt=corrupt)
+        self._timing = frame_timing
         self.fc: dict[str, em.FaultConfinement] = {}
         self.sources = parse_all(spec.traffic, db, self.rates)
         for node in (self.plant_node, self.ecu_node, *(s.node for s in self.sources)):
@@ -192,14 +197,16 @@ class TimedLink:
 
     # ------------------------------------------------------------------ the plant's hooks
     def plant_frames(self, k: int, frames: list[can.Message]) -> None:
-        """Tick k's frames, queued at t_k (the plant's frames go out at the tick start)."""
+        """Tick k's frames, queued at t_k (the plant's frames go out at the tick start), timed
+        now: in lockstep this runs while the ECU answers, ``deliver`` after."""
         t = k * self.dt_ns
         for msg in frames:
             name = self._by_id.get(msg.arbitration_id, "")
-            tag = Sent("plant", name, t, msg, k)
+            frame = to_frame(msg)
+            tag = Sent("plant", name, t, msg, k, timing=self._timing(frame))
             if name == self.sensors_name:
                 self._sensor[k] = tag
-            self._push(t, self.plant_node, to_frame(msg), tag)
+            self._push(t, self.plant_node, frame, tag)
 
     def ecu_frame(self, msg: can.Message, k: int, answers: int | None) -> Sent:
         """A frame the ECU sent, received during tick k: queued ``ecu_exec_s`` after the end of
@@ -258,8 +265,13 @@ class TimedLink:
     def _next_traffic(self, node: str) -> None:
         nxt = next(self._traffic[node], None)
         if nxt is not None:
-            at, name, frame = nxt
-            self._push(at, node, frame, Sent("traffic", name, at))
+            at, name, frame = nxt  # a source's frames come again: their bits from a cache
+            self._push(
+                at,
+                node,
+                frame,
+                Sent("traffic", name, at, timing=self._timing(frame, cached_exact_bits)),
+            )
 
     def _run_to(self, until: int, stop: Sent | None) -> None:
         bus, fut = self.bus, self._future
@@ -306,7 +318,7 @@ class TimedLink:
             self._lose(tag, f"{node} is bus-off")
             return
         try:
-            self.bus.send(node, frame)
+            self.bus.send(node, frame, tag.timing)
         except TxQueueFull:
             self._lose(tag, f"{node}'s transmit queue is full (ENOBUFS)", kind="enobufs")
             return
