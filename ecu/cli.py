@@ -22,7 +22,7 @@ from rig.bus.interface import RigBus
 from rig.bus.spec import open_bus
 from rig.choices import CASES, CONTROLLERS, SPLITS
 from rig.comm.dbc import dbc_path
-from rig.comm.recordfile import CHUNK_S, RecordWriter
+from rig.comm.recordfile import RecordWriter, chunk_rows
 from rig.comm.records import ECU_FIELDS
 from rig.comm.rignames import rig_names, run_dbc
 from rig.comm.roles import check_force_range, load_checked
@@ -138,11 +138,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             )  # fmt: skip
         return feeders[0]
 
-    chunk = max(1, round(CHUNK_S / core.dt))
-    writer = RecordWriter(args.record, ECU_FIELDS, chunk) if args.record is not None else None
+    # chunks as the plant writes them, once RIG_Status has told its mode: (lockstep, real time)
+    chunks = (chunk_rows(core.dt, realtime=False), chunk_rows(core.dt, realtime=True))
+    writer = RecordWriter(args.record, ECU_FIELDS, chunks[0]) if args.record is not None else None
 
     def after_answer() -> None:
+        chunk = chunks[core.plant_realtime]
         if writer is not None and len(core.rows) % chunk == 0:
+            writer.chunk_rows = chunk
             writer.write_new(core.rows)  # at most one chunk is lost if this process dies
         # during the run only for a live viewer (else all at the end, off the answer path)
         if len(core.rows) % 100 == 0 and args.connect is not None:

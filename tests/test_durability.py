@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 
 from rig.bus.spec import ensure_server, open_bus
-from rig.comm.recordfile import CHUNK_S
+from rig.comm.recordfile import chunk_rows
 from rig.model.scenario import Scenario
 from rig.run.capture import read_capture
 from rig.run.folder import RunFolder
 from rig.run.launcher import LaunchOptions, launch
 from rig.testing import wait_for_signal
 
-CHUNK = round(CHUNK_S / 1e-3)  # rows per record chunk at 1 kHz
+CHUNK = chunk_rows(1e-3, realtime=False)  # rows per record chunk of a lockstep run at 1 kHz
 
 
 def _kill_at(bus_spec: str, sim_time: float, victim: Any) -> threading.Thread:

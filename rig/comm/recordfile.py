@@ -18,11 +18,22 @@ import pyarrow as pa
 from rig.comm.records import empty_record
 from rig.typechecking import FloatArray, StringPathLike
 
-#: Simulated time per chunk (s), the most a crash may lose. Small because each chunk costs the
-#: loop one pause: 0.25 s chunks (250 rows) took 0.3-0.5 ms in the tick they were written, and
-#: the plant's and the ECU's fell in the same tick of a real-time run on one CPU and made it
-#: late; 0.05 s chunks take 0.1-0.3 ms and made none (docs/machine.md, "Timing").
+#: Simulated time per chunk (s) in real time, the most a crash may lose. Small because each
+#: chunk costs the loop one pause: 0.25 s chunks (250 rows) took 0.3-0.5 ms in the tick they
+#: were written, and the plant's and the ECU's fell in the same tick of a real-time run on one
+#: CPU and made it late; 0.05 s chunks take 0.1-0.3 ms and made none (docs/machine.md, "Timing").
 CHUNK_S = 0.05
+#: The same in lockstep, where no tick can be late but every pause holds up the next frames:
+#: 0.05 s of simulated time passes there in ~6 ms, and a pause per 50 ticks cost 10 % of the
+#: throughput. 0.25 s passes in ~30 ms at 8k ticks/s, what a crash may lose then.
+LOCKSTEP_CHUNK_S = 0.25
+
+
+def chunk_rows(dt: float, *, realtime: bool) -> int:
+    """Rows per record chunk of a run that ticks every ``dt`` s, in real time or lockstep."""
+    return max(1, round((CHUNK_S if realtime else LOCKSTEP_CHUNK_S) / dt))
+
+
 _F64 = pa.float64()
 
 

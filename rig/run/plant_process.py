@@ -15,7 +15,7 @@ import can
 from rig.bus.pacer import bus_wire
 from rig.comm.codec import Codec
 from rig.comm.dbc import load_dbc
-from rig.comm.recordfile import CHUNK_S, RecordWriter
+from rig.comm.recordfile import RecordWriter, chunk_rows
 from rig.comm.records import PLANT_FIELDS
 from rig.comm.rignames import RigNames
 from rig.process import StopFlag, lock_memory_if_asked, settle_heap
@@ -137,7 +137,7 @@ def run_plant_process(
     # logged during the run only for a live viewer (then its cost shows, honestly)
     live = rerun.connect is not None
     log = LiveLog(rec, feeder, loop, wall, live=live, defer=spec.mode == "lockstep")
-    chunk = max(1, round(CHUNK_S / scenario.dt))
+    chunk = chunk_rows(scenario.dt, realtime=realtime)
     writer = RecordWriter(out.plant_record, PLANT_FIELDS, chunk) if out is not None else None
 
     def write_chunk(k: int) -> None:

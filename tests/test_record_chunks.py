@@ -1,0 +1,50 @@
+"""Record files are written in chunks of the run's mode: 0.05 s of simulated time in real time
+(each chunk is a pause the tick must absorb), 0.25 s in lockstep (where 0.05 s passes in ~6 ms
+and a pause per 50 ticks cost a tenth of the throughput). The ECU learns the mode from
+RIG_Status and writes as the plant does (rig.comm.recordfile.chunk_rows)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pyarrow as pa
+import pytest
+
+from rig.comm.recordfile import chunk_rows
+from rig.model.scenario import Scenario
+from rig.run.folder import RunFolder
+from rig.run.launcher import LaunchOptions, launch
+
+
+def _batch_rows(path: Path) -> list[int]:
+    with pa.OSFile(str(path), "rb") as f:
+        return [b.num_rows for b in pa.ipc.open_stream(f)]
+
+
+def _whole_chunks(rows: list[int], chunk: int) -> None:
+    """Every batch but the last is one chunk; the last is what the end of the run left."""
+    assert rows, "no batch written"
+    assert all(n == chunk for n in rows[:-1]), rows
+    assert 0 < rows[-1] <= chunk, rows
+
+
+@pytest.mark.parametrize(
+    ("mode", "duration"),
+    [("lockstep", 0.7), pytest.param("realtime", 0.3, marks=pytest.mark.realtime)],
+)
+def test_chunks_follow_the_mode(canrig_workdir: Path, mode: str, duration: float) -> None:
+    sc = Scenario().replace(road="bump", duration=duration)
+    opts = LaunchOptions(
+        bus=f"rigbus:{canrig_workdir / 'bus.sock'}", mode=mode, capture=False, rerun=False,
+        progress=False, pin=None,
+    )  # fmt: skip
+    run = launch(sc, canrig_workdir / "run", opts)
+    assert run.summary["complete"], run.problems
+    chunk = chunk_rows(sc.dt, realtime=mode == "realtime")
+    assert chunk == (50 if mode == "realtime" else 250)  # the figures the docstring gives
+    folder = RunFolder(run.folder)
+    plant, ecu = _batch_rows(folder.plant_record), _batch_rows(folder.ecu_record)
+    assert sum(plant) == sc.n_ticks
+    _whole_chunks(plant, chunk)
+    _whole_chunks(ecu, chunk)
+    assert len(plant) > 1 and len(ecu) > 1  # the run was long enough to show the chunk size
