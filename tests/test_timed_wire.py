@@ -198,6 +198,67 @@ def test_ecu_bus_off_drives_the_plant_to_fail_safe_and_back() -> None:
     assert any(k & errors_model.CAN_ERR_RESTARTED for k in kinds)
 
 
+def test_a_recovery_that_ends_on_a_frame_of_a_busy_bus() -> None:
+    # Bit errors on every sensor frame for 0.1 s take the plant's node bus-off; with 40 % of
+    # background traffic its 128 x 11 recessive bits are counted from the frames of others, and
+    # the last of them ended the recovery inside the loop over the recovering nodes (a
+    # RuntimeError that stopped the run).
+    sc = Scenario().replace(impl="hil", duration=0.3)
+    faults = parse_faults(["biterror:RIG_Sensors:0.2-0.3"])
+    wire = WireSpec("timed", traffic=("load:40:0x050",))
+    _, _, loop = run_offline_hil(sc, faults=faults, wire=wire)
+    changes = [(c["node"], c["to"]) for c in loop_wire(loop)["state_changes"]]
+    assert ("RIG", "bus-off") in changes
+    assert changes[changes.index(("RIG", "bus-off")) + 1] == ("RIG", "error-active")
+
+
+_WIRE_CASES = [
+    ((), WireSpec("timed", traffic=("load:40:0x050",))),
+    (("busoff:ECU:0.05-0.06",), WireSpec("timed", traffic=("load:30:0x050",))),
+    (("biterror:RIG_Sensors:0.02-0.04", "biterror:RIG_Status:0.0-0.1"), WireSpec("timed")),
+    ((), WireSpec("timed", traffic=("load:60:0x050",), txqueuelen=2)),
+    ((), WireSpec("timed", nominal_bitrate=125_000)),
+]
+
+
+@pytest.mark.parametrize(("faults", "wire"), _WIRE_CASES)
+def test_frames_timed_before_queueing_go_as_the_bus_would_time_them(
+    faults: tuple[str, ...], wire: WireSpec, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The link times the plant's and the traffic's frames when it queues them (in lockstep
+    # while the ECU answers); the bus asks its own timing only of the rest. A run where the
+    # bus asks of every frame must be the same run, to the last log line and counter.
+    sc = Scenario().replace(impl="hil", duration=0.12)
+
+    def run() -> tuple[Any, ...]:
+        plant, ecu, loop = run_offline_hil(sc, faults=parse_faults(list(faults)), wire=wire)
+        link = loop.link
+        assert link is not None
+        st = link.stats
+        log = [(t, n, m.arbitration_id, bytes(m.data), m.is_error_frame) for t, n, m in link.log]
+        return (
+            {k: v.tolist() for k, v in plant.items()}, {k: v.tolist() for k, v in ecu.items()},
+            log, {k: list(v) for k, v in st.latency_ns.items()}, st.losses, st.busy_ns,
+            st.frames, st.error_frames, st.lost, list(st.answer_ns), link.changes,
+            loop.evidence.to_dict(),
+        )  # fmt: skip
+
+    given: list[bool] = []
+    send = arbitration.Bus.send
+
+    def counted(self: arbitration.Bus, node: str, frame: Frame, timing: Any = None) -> None:
+        given.append(timing is not None)
+        send(self, node, frame, timing)
+
+    monkeypatch.setattr(arbitration.Bus, "send", counted)
+    timed_first = run()
+    assert any(given) and not all(given)  # both kinds of frame were on this wire
+    monkeypatch.setattr(
+        arbitration.Bus, "send", lambda self, node, frame, timing=None: send(self, node, frame)
+    )
+    assert run() == timed_first
+
+
 def test_a_bit_error_is_retransmitted_and_counted() -> None:
     sc = Scenario().replace(impl="hil", duration=0.05)
     plant, _, loop = run_offline_hil(sc, faults=parse_faults(["biterror:ECU_Actuator:0.02-0.021"]))

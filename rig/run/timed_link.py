@@ -360,7 +360,7 @@ class TimedLink:
                 change = fc.transmit_success() if node == sender else fc.receive_success()
                 if change:
                     self._changed(node, change, eof)
-        for node in self._recovery:
+        for node in list(self._recovery):  # a credit may end a recovery: not the dict itself
             self._credit_node(node, FRAME_RECOVERY_BITS * self.rates.nominal_bit_ns, eof)
         kind = tag.kind
         if kind == "plant" and name == self.sensors_name:
@@ -413,7 +413,7 @@ class TimedLink:
             self.max_counters[node] = (max(tec, fc.tec), max(rec, fc.rec))
             if change:
                 self._changed(node, change, tx.eof_ns)
-        for node in self._recovery:
+        for node in list(self._recovery):  # a credit may end a recovery: not the dict itself
             self._credit_node(node, ERROR_RECOVERY_BITS * self.rates.nominal_bit_ns, tx.eof_ns)
 
     def _changed(self, node: str, change: em.Change, at_ns: int) -> None:
