@@ -138,15 +138,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             )  # fmt: skip
         return feeders[0]
 
-    # chunks as the plant writes them, once RIG_Status has told its mode: (lockstep, real time)
+    # chunks as the plant writes them, in the mode RIG_Status tells (real time until then)
     chunks = (chunk_rows(core.dt, realtime=False), chunk_rows(core.dt, realtime=True))
-    writer = RecordWriter(args.record, ECU_FIELDS, chunks[0]) if args.record is not None else None
+    writer = RecordWriter(args.record, ECU_FIELDS, chunks[1]) if args.record is not None else None
 
     def after_answer() -> None:
-        chunk = chunks[core.plant_realtime]
-        if writer is not None and len(core.rows) % chunk == 0:
-            writer.chunk_rows = chunk
-            writer.write_new(core.rows)  # at most one chunk is lost if this process dies
+        if writer is not None:  # at most one chunk is lost if this process dies
+            writer.write_due(core.rows, chunks[core.plant_realtime])
         # during the run only for a live viewer (else all at the end, off the answer path)
         if len(core.rows) % 100 == 0 and args.connect is not None:
             feeder().feed(core.rows, wall_time=wall)

@@ -91,7 +91,8 @@ def test_kill_9_of_the_plant(tmp_path: Path, own_bus: Any) -> None:
     assert result.verdict == "incomplete" and result.exit_code == 3
     kinds = {f["kind"] for f in summary["health"]["findings"]}
     assert {"exit:plant", "plant_report_missing"} <= kinds
-    assert 0 < n < 30000 and n % CHUNK == 0  # whole chunks: at most the last one is lost
+    # whole chunks, and at most the last one lost: killed once the plant was at tick 900
+    assert n % CHUNK == 0 and 900 - CHUNK <= n < 30000
     assert summary["metrics"]["ticks"] == n
 
 
@@ -109,7 +110,9 @@ def test_kill_9_of_the_ecu(tmp_path: Path, own_bus: Any) -> None:
     kinds = {f["kind"] for f in summary["health"]["findings"]}
     assert {"exit:ecu", "failsafe"} <= kinds and result.verdict == "unhealthy"
     ecu = RunFolder(result.folder).load_record(RunFolder(result.folder).ecu_record, ("tick",))
-    assert ecu["tick"].size % CHUNK == 0 and 0 < ecu["tick"].size < 1500
+    # killed once the plant was at tick 500: the ECU had answered ticks 0..499, all but the
+    # last chunk of them are on disk
+    assert ecu["tick"].size % CHUNK == 0 and 500 - CHUNK <= ecu["tick"].size < 1500
 
 
 def test_kill_9_of_the_bus_server(tmp_path: Path, own_bus: Any) -> None:

@@ -24,9 +24,11 @@ Model:
   arbitration field (a configuration error). Here the node added first wins.
 - The winner occupies the bus for its exact wire time (``rig.bus.wire.timing``: its real stuff
   bits), or for what the ``timing`` argument gives (e.g. the worst case, to compare with the
-  schedulability analysis). Every receiver gets the frame at the end of EOF (``eof_ns``); the
-  sender's TX confirmation comes at the same instant (SocketCAN echoes a sent frame on TX
-  complete). The next arbitration is 3 intermission bits later (``free_ns``).
+  schedulability analysis), or for what the sender gave with the frame (``send(..., timing)``,
+  the same function's answer worked out earlier). Every receiver gets the frame at the end
+  of EOF (``eof_ns``); the sender's TX confirmation comes at the same instant (SocketCAN
+  echoes a sent frame on TX complete). The next arbitration is 3 intermission bits later
+  (``free_ns``).
 - Errors: an optional ``corrupt(node, frame, start_ns)`` hook names the attempts an error
   destroys and how long they hold the bus (SOF to the end of the error frame's intermission,
   ``rig.bus.errors_model.aborted_frame_ns``). Such an attempt is a ``Transmission`` with

@@ -392,7 +392,8 @@ def bits_timing(nominal_bits: int, data_bits: int, rates: Bitrates) -> FrameTimi
 
 def timing(frame: Frame, rates: Bitrates) -> FrameTiming:
     """Exact timing of ``frame`` at ``rates``, from its actual stuff bits (``exact_bits``,
-    cached: callers such as the real-time pacer see the same traffic frames again and again)."""
+    cached: a paced bus sees the same traffic frames again and again; the rig's own frames
+    miss, 0.5 µs each)."""
     return _timing(*cached_exact_bits(frame), rates)
 
 

@@ -24,8 +24,9 @@ from rig.typechecking import FloatArray, StringPathLike
 #: CPU and made it late; 0.05 s chunks take 0.1-0.3 ms and made none (docs/machine.md, "Timing").
 CHUNK_S = 0.05
 #: The same in lockstep, where no tick can be late but every pause holds up the next frames:
-#: 0.05 s of simulated time passes there in ~6 ms, and a pause per 50 ticks cost 10 % of the
-#: throughput. 0.25 s passes in ~30 ms at 8k ticks/s, what a crash may lose then.
+#: 0.05 s of simulated time passes there in ~6 ms, and with a pause per 50 ticks four
+#: interleaved launches ran a median 7.7k ticks/s against 8.5k with 0.25 s chunks (~30 ms
+#: at 8k ticks/s, what a crash may lose then).
 LOCKSTEP_CHUNK_S = 0.25
 
 
@@ -51,6 +52,14 @@ class RecordWriter:
         self._writer = pa.ipc.new_stream(self._sink, self._schema)
         self._done = 0  # rows of the caller's list already written
         self.closed = False
+
+    def write_due(self, rows: Sequence[Sequence[float]], chunk_rows: int) -> None:
+        """Chunks of ``chunk_rows`` from now on, written once a whole one waits: for a writer
+        that learns the run's mode after it started (the ECU, from RIG_Status). Counted from
+        the rows written, so a change of size keeps every batch whole."""
+        if len(rows) - self._done >= chunk_rows:
+            self.chunk_rows = chunk_rows
+            self.write_new(rows)
 
     def write_new(self, rows: Sequence[Sequence[float]], *, final: bool = False) -> None:
         """Write ``rows[done:]`` in whole chunks (with ``final``, the remainder too)."""

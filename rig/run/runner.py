@@ -252,7 +252,7 @@ def run_plant(
             for msg in plan.frames:
                 send_or_lose(bus, loop, msg, k)
             # what need not delay the frames, done while the ECU answers them: the timed
-            # wire's bookkeeping, and the last tick's record chunk (every 50 ticks)
+            # wire's bookkeeping, and the last tick's record chunk (every 250 ticks)
             after_send()
             if done >= 0:
                 deferred(done)
