@@ -53,6 +53,7 @@ TARGET_TICKS_S = 10_000
 TARGET_RATIO = 0.8
 CEILING = "ceiling (socket pair, same loop)"
 CEILING_SPIN = "ceiling, plant busy-polling as the rig's"
+DEFAULT = "rig launch, capture + rerun"  # what the targets are about
 Runner = Callable[[], float]
 
 #: The prototype's packet: arbitration ID, flags (bit 0 extended, 1 FD, 2 BRS), then the data.
@@ -175,7 +176,7 @@ def _variants(sc: Scenario, wire: WireSpec, cpus: CpuPlan, tmp: Path) -> dict[st
     return {
         CEILING: lambda: ceiling(sc, wire, cpus),
         CEILING_SPIN: lambda: ceiling(sc, wire, cpus, spin),
-        "rig launch, capture + rerun": lambda: rig(sc, wire, tmp / "on", capture=True, rerun=True),
+        DEFAULT: lambda: rig(sc, wire, tmp / "on", capture=True, rerun=True),
         "rig launch, capture, --no-rerun": lambda: rig(
             sc, wire, tmp / "c", capture=True, rerun=False
         ),
@@ -210,6 +211,7 @@ def main() -> None:
     print(
         f"ceiling pinned as --pin auto pins lockstep: plant CPU {cpus.plant}, ECU CPU {cpus.peer}"
     )
+    verdicts: dict[str, tuple[float, float, float]] = {}  # wire -> rig, / ceiling, / spinning
     with tempfile.TemporaryDirectory(prefix="canrig-bench-") as tmp:
         for kind in kinds:
             variants = _variants(sc, WireSpec(kind=kind), cpus, Path(tmp))
@@ -219,6 +221,8 @@ def main() -> None:
                     got[label].append(run())
             top = statistics.median(got[CEILING])
             top_spin = statistics.median(got[CEILING_SPIN])
+            rate = statistics.median(got[DEFAULT])
+            verdicts[kind] = (rate, rate / top, rate / top_spin)
             print(f"{kind} wire ({_load()}):")
             for label, rates in got.items():
                 med = statistics.median(rates)
@@ -238,6 +242,14 @@ def main() -> None:
                 print(f"  CPU per tick, {what}: plant {plant:.1f} µs, ECU {ecu:.1f} µs (medians)")
     print(f"targets: >= {TARGET_TICKS_S:,} ticks/s with capture + rerun, >= {TARGET_RATIO} of the "
           f"ceiling; {_load()}")  # fmt: skip
+    for kind, (rate, ratio, ratio_spin) in verdicts.items():
+        print(f"  {kind} wire: {rate:.0f} ticks/s ({_met(rate >= TARGET_TICKS_S)}), "
+              f"{ratio:.2f} of the ceiling ({_met(ratio >= TARGET_RATIO)}), {ratio_spin:.2f} "
+              f"of the busy-polling one ({_met(ratio_spin >= TARGET_RATIO)})")  # fmt: skip
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "not met"
 
 
 def _load() -> str:
