@@ -139,12 +139,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         return feeders[0]
 
     # chunks as the plant writes them, in the mode RIG_Status tells (real time until then)
-    chunks = (chunk_rows(core.dt, realtime=False), chunk_rows(core.dt, realtime=True))
-    writer = RecordWriter(args.record, ECU_FIELDS, chunks[1]) if args.record is not None else None
+    chunk_in = {realtime: chunk_rows(core.dt, realtime=realtime) for realtime in (False, True)}
+    writer = None
+    if args.record is not None:
+        writer = RecordWriter(args.record, ECU_FIELDS, chunk_in[core.plant_realtime])
 
     def after_answer() -> None:
         if writer is not None:  # at most one chunk is lost if this process dies
-            writer.write_due(core.rows, chunks[core.plant_realtime])
+            writer.write_due(core.rows, chunk_in[core.plant_realtime])
         # during the run only for a live viewer (else all at the end, off the answer path)
         if len(core.rows) % 100 == 0 and args.connect is not None:
             feeder().feed(core.rows, wall_time=wall)
